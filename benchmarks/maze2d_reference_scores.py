@@ -1,0 +1,59 @@
+"""Measure the local Maze2D reference scores (random policy and noise-free controller).
+
+    python benchmarks/maze2d_reference_scores.py [--episodes 100] [--seed 0]
+
+Writes docs/results/maze2d_reference_scores.json; src/doctor_rl/tasks.py holds the
+same numbers (a test checks they agree).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import time
+from pathlib import Path
+
+from doctor_rl.data.maze2d import reference_returns
+from doctor_rl.provenance import code_version, package_versions
+from doctor_rl.tasks import task_names
+
+OUT = Path(__file__).resolve().parents[1] / "docs" / "results" / "maze2d_reference_scores.json"
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--episodes", type=int, default=100)
+    parser.add_argument("--seed", type=int, default=0)
+    args = parser.parse_args()
+    results: dict[str, dict[str, float]] = {}
+    for name in task_names("maze2d"):
+        started = time.perf_counter()
+        row: dict[str, float] = {}
+        for policy in ("random", "controller"):
+            returns = reference_returns(name, policy, episodes=args.episodes, seed=args.seed)
+            row[f"{policy}_mean"] = round(float(returns.mean()), 3)
+            row[f"{policy}_std"] = round(float(returns.std()), 3)
+        row["seconds"] = round(time.perf_counter() - started, 1)
+        results[name] = row
+        print(name, row, flush=True)
+    payload = {
+        "command": "python benchmarks/maze2d_reference_scores.py "
+        f"--episodes {args.episodes} --seed {args.seed}",
+        "protocol": "doctor_rl.envs.make_env: fixed D4RL goal cell (exact centre), random "
+        "start, D4RL episode length; min = uniform random policy, max = noise-free "
+        "waypoint controller; episode seeds seed..seed+episodes-1",
+        "episodes": args.episodes,
+        "seed": args.seed,
+        "code_version": code_version(),
+        "package_versions": package_versions(),
+        "results": results,
+    }
+    tmp = OUT.with_suffix(".json.tmp")
+    tmp.write_text(json.dumps(payload, indent=2) + "\n")
+    os.replace(tmp, OUT)
+    print(f"wrote {OUT}")
+
+
+if __name__ == "__main__":
+    main()

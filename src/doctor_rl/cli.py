@@ -1,0 +1,206 @@
+"""The ``doctor-rl`` command line."""
+
+from __future__ import annotations
+
+import json
+import sys
+from collections.abc import Callable
+from functools import wraps
+from typing import Annotated, Any, TypeVar
+
+import typer
+
+from doctor_rl.data.validate import DatasetError
+
+app = typer.Typer(
+    help="Doctor: return-controllable offline RL (Double Check My Desired Return).",
+    no_args_is_help=True,
+    pretty_exceptions_enable=False,
+)
+data_app = typer.Typer(help="Build, inspect, list and validate offline datasets.", no_args_is_help=True)
+app.add_typer(data_app, name="data")
+
+F = TypeVar("F", bound=Callable[..., Any])
+
+EXIT_BAD_INPUT = 2
+
+
+def _clean_errors(func: F) -> F:
+    """Turn the errors a user can cause into one line on stderr and exit status 2."""
+
+    @wraps(func)
+    def wrapper(*args: Any, **kwargs: Any) -> Any:
+        try:
+            return func(*args, **kwargs)
+        except DatasetError as exc:
+            typer.echo(f"error: {exc}", err=True)
+        except (FileExistsError, NotImplementedError, ValueError) as exc:
+            typer.echo(f"error: {exc}", err=True)
+        except KeyError as exc:
+            typer.echo(f"error: {exc.args[0] if exc.args else exc}", err=True)
+        raise typer.Exit(EXIT_BAD_INPUT)
+
+    return wrapper  # type: ignore[return-value]
+
+
+SpecArg = Annotated[
+    str, typer.Argument(help="A task name (e.g. maze2d-umaze), a Minari dataset id, or an HDF5 path.")
+]
+TaskOpt = Annotated[
+    str | None,
+    typer.Option(help="Validate against this task's environment sizes (default: the task named by SPEC)."),
+]
+
+
+@data_app.command("build")
+@_clean_errors
+def data_build(
+    task: Annotated[str, typer.Argument(help="Task to build, e.g. maze2d-umaze or maze2d-large-dense.")],
+    steps: Annotated[int | None, typer.Option(help="Number of steps (default: D4RL's size).")] = None,
+    seed: Annotated[int, typer.Option(help="Seed of the environment and of all noise.")] = 0,
+    force: Annotated[bool, typer.Option("--force", help="Replace an existing dataset.")] = False,
+    quiet: Annotated[bool, typer.Option("--quiet", help="No progress bar.")] = False,
+) -> None:
+    """Build a D4RL-style dataset locally and write it to the Minari folder."""
+    from doctor_rl.data.build import build_dataset
+    from doctor_rl.tasks import get_task
+
+    resolved = get_task(task)
+    total = steps or resolved.default_build_steps
+    typer.echo(f"building {resolved.local_dataset_id}: {total} steps, seed {seed}", err=True)
+    result = build_dataset(task, steps=steps, seed=seed, overwrite=force, progress=not quiet)
+    stats = result.metadata["return_stats"]
+    typer.echo(
+        f"wrote {result.dataset_id} to {result.path} in {result.build_seconds:.1f} s: "
+        f"{int(stats['episodes'])} episodes, return min/mean/max "
+        f"{stats['return_min']:.2f} / {stats['return_mean']:.2f} / {stats['return_max']:.2f}, "
+        f"sha256 {result.metadata['content_hash'][:16]}…"
+    )
+
+
+@data_app.command("info")
+@_clean_errors
+def data_info(spec: SpecArg, task: TaskOpt = None, as_json: Annotated[bool, typer.Option("--json")] = False) -> None:
+    """Load a dataset (validated) and print its statistics, hash and origin."""
+    from doctor_rl.data.loaders import load
+
+    dataset = load(spec, task)
+    stats = dataset.return_stats()
+    content_hash = dataset.content_hash()
+    built: dict[str, Any] = dataset.metadata.get("doctor_rl", {})
+    recorded = built.get("content_hash")
+    if recorded is not None and recorded != content_hash:
+        raise DatasetError(
+            dataset.source, f"content hash {content_hash} differs from the recorded {recorded}"
+        )
+    info: dict[str, Any] = {
+        "source": dataset.source,
+        "episodes": dataset.num_episodes,
+        "steps": dataset.num_steps,
+        "obs_dim": dataset.obs_dim,
+        "act_dim": dataset.act_dim,
+        "return_min": stats["return_min"],
+        "return_mean": stats["return_mean"],
+        "return_max": stats["return_max"],
+        "return_std": stats["return_std"],
+        "length_min": int(stats["length_min"]),
+        "length_mean": stats["length_mean"],
+        "length_max": int(stats["length_max"]),
+        "terminated_episodes": int(stats["terminated_episodes"]),
+        "content_hash": content_hash,
+    }
+    if built:
+        info.update(
+            label=built.get("label"),
+            recipe=built.get("recipe", {}).get("name"),
+            seed=built.get("seed"),
+            built_by=built.get("code_version"),
+            reference_scores=built.get("reference_scores"),
+        )
+    elif "ref_min_score" in dataset.metadata:
+        info["reference_scores"] = {
+            "min": dataset.metadata["ref_min_score"],
+            "max": dataset.metadata.get("ref_max_score"),
+            "source": "Minari metadata",
+        }
+    if dataset.metadata.get("repairs"):
+        info["repairs"] = dataset.metadata["repairs"]
+    if as_json:
+        typer.echo(json.dumps(info, indent=2))
+        return
+    for key, value in info.items():
+        if isinstance(value, float):
+            value = f"{value:.4g}"
+        typer.echo(f"{key:>20}: {value}")
+
+
+@data_app.command("list")
+@_clean_errors
+def data_list() -> None:
+    """List the tasks with a dataset on this machine, and other local Minari datasets."""
+    from doctor_rl.data import minari_io
+    from doctor_rl.tasks import TASKS
+
+    typer.echo(f"Minari folder: {minari_io.datasets_root()}")
+    known: set[str] = set()
+    for name, task in TASKS.items():
+        ids = [task.local_dataset_id] + ([task.minari_id] if task.minari_id else [])
+        known.update(ids)
+        present = [i for i in ids if minari_io.is_local(i)]
+        buildable = "buildable" if task.family == "maze2d" else "load only"
+        status = ", ".join(present) if present else f"missing ({buildable})"
+        typer.echo(f"  {name:<28} {status}")
+    root = minari_io.datasets_root()
+    others = sorted(
+        str(p.parent.relative_to(root))
+        for p in root.glob("**/data")
+        if p.is_dir() and str(p.parent.relative_to(root)) not in known
+    ) if root.is_dir() else []
+    for dataset_id in others:
+        typer.echo(f"  {'(other)':<28} {dataset_id}")
+
+
+@data_app.command("validate")
+@_clean_errors
+def data_validate(
+    spec: SpecArg,
+    task: TaskOpt = None,
+    close_last_episode: Annotated[
+        bool,
+        typer.Option(
+            "--close-last-episode",
+            help="Accept an HDF5 file whose last episode has no end, marking it truncated (reported).",
+        ),
+    ] = False,
+) -> None:
+    """Check a dataset file or id; exit status 2 and one line naming the problem if it is bad."""
+    from doctor_rl.data.loaders import load
+
+    dataset = load(spec, task, close_open_last_episode=close_last_episode)
+    for repair in dataset.metadata.get("repairs", []):
+        typer.echo(f"repaired: {repair}", err=True)
+    typer.echo(
+        f"ok: {dataset.source}: {dataset.num_episodes} episodes, {dataset.num_steps} steps, "
+        f"sha256 {dataset.content_hash()}"
+    )
+
+
+@app.command("tasks")
+def list_tasks() -> None:
+    """The task registry: environments, episode lengths and reference scores."""
+    from doctor_rl.tasks import TASKS
+
+    for name, task in TASKS.items():
+        ref = task.reference()
+        typer.echo(
+            f"{name:<26} {task.env_id:<24} T={task.max_episode_steps:<5} "
+            f"ref[{task.default_reference}] {ref.min_score:.2f} .. {ref.max_score:.2f}"
+        )
+
+
+def main() -> None:
+    app()
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,74 @@
+"""Window sampling for training (paper D.1, METHOD.md §2).
+
+Two-step sampling: pick a trajectory uniformly, then a window of ``window``
+consecutive steps uniformly inside it. Windows never cross an episode boundary;
+an episode shorter than the window (or, with ``partial_windows``, a window that
+runs past the episode's end) is padded with zeros and ``mask`` is False there.
+Batches are float32 / int64 / bool numpy arrays, ready for ``torch.from_numpy``.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from doctor_rl.data.dataset import EpisodeDataset
+
+Batch = dict[str, NDArray[Any]]
+
+
+class WindowSampler:
+    def __init__(
+        self,
+        dataset: EpisodeDataset,
+        window: int,
+        seed: int,
+        return_discount: float = 1.0,
+        partial_windows: bool = False,
+    ):
+        """``partial_windows``: let windows start at any step, padding past the episode's
+        end, so the last steps of long episodes are sampled as often as the others."""
+        if window < 1:
+            raise ValueError(f"window must be at least 1, got {window}")
+        self.dataset = dataset
+        self.window = window
+        self.partial_windows = partial_windows
+        self.return_discount = return_discount
+        self.returns_to_go = dataset.returns_to_go(return_discount)
+        self._starts = dataset.episode_starts[:-1]
+        self._lengths = dataset.episode_lengths
+        # Step index inside its episode: the absolute timestep token (DT-style).
+        self._timesteps = np.arange(dataset.num_steps) - np.repeat(self._starts, self._lengths)
+        self.rng = np.random.default_rng(seed)
+
+    def sample(self, batch_size: int) -> Batch:
+        ds, k = self.dataset, self.window
+        episodes = self.rng.integers(ds.num_episodes, size=batch_size)
+        lengths = self._lengths[episodes]
+        last_start = lengths - 1 if self.partial_windows else np.maximum(lengths - k, 0)
+        offsets = (self.rng.random(batch_size) * (last_start + 1)).astype(np.int64)
+        position = offsets[:, None] + np.arange(k)[None, :]  # (B, K) step inside the episode
+        mask = position < lengths[:, None]
+        index = self._starts[episodes][:, None] + np.minimum(position, lengths[:, None] - 1)
+        batch: Batch = {
+            "observations": ds.observations[index],
+            "actions": ds.actions[index],
+            "rewards": ds.rewards[index],
+            "returns_to_go": self.returns_to_go[index],
+            "timesteps": self._timesteps[index].astype(np.int64),
+            "mask": mask,
+            "episode_index": episodes.astype(np.int64),
+        }
+        invalid = ~mask
+        for key in ("observations", "actions", "rewards", "returns_to_go", "timesteps"):
+            batch[key][invalid] = 0
+        return batch
+
+    def state_dict(self) -> dict[str, Any]:
+        """The RNG state, JSON-serialisable, for bit-identical resume."""
+        return dict(self.rng.bit_generator.state)
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        self.rng.bit_generator.state = state

@@ -1,0 +1,46 @@
+"""What produced a result: code version and package versions, recorded in every output."""
+
+from __future__ import annotations
+
+import subprocess
+from importlib import metadata
+from pathlib import Path
+
+import doctor_rl
+
+_TRACKED_PACKAGES = (
+    "numpy",
+    "torch",
+    "gymnasium",
+    "gymnasium-robotics",
+    "mujoco",
+    "minari",
+    "h5py",
+)
+
+
+def package_versions(extra: tuple[str, ...] = ()) -> dict[str, str]:
+    versions = {"doctor-rl": doctor_rl.__version__}
+    for name in (*_TRACKED_PACKAGES, *extra):
+        try:
+            versions[name] = metadata.version(name)
+        except metadata.PackageNotFoundError:
+            versions[name] = "not installed"
+    return versions
+
+
+def code_version() -> str:
+    """``<package version>+g<commit>[.dirty]`` from a git checkout, else the package version."""
+    root = Path(__file__).resolve().parent
+    try:
+        commit = subprocess.run(
+            ["git", "rev-parse", "--short=12", "HEAD"],
+            cwd=root, capture_output=True, text=True, check=True, timeout=10,
+        ).stdout.strip()
+        status = subprocess.run(
+            ["git", "status", "--porcelain", "--untracked-files=no"],
+            cwd=root, capture_output=True, text=True, check=True, timeout=10,
+        ).stdout.strip()
+    except (OSError, subprocess.SubprocessError):
+        return doctor_rl.__version__
+    return f"{doctor_rl.__version__}+g{commit}" + (".dirty" if status else "")
