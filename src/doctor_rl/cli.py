@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import json
-import sys
 from collections.abc import Callable
 from functools import wraps
 from typing import Annotated, Any, TypeVar
@@ -17,7 +16,9 @@ app = typer.Typer(
     no_args_is_help=True,
     pretty_exceptions_enable=False,
 )
-data_app = typer.Typer(help="Build, inspect, list and validate offline datasets.", no_args_is_help=True)
+data_app = typer.Typer(
+    help="Build, inspect, list and validate offline datasets.", no_args_is_help=True
+)
 app.add_typer(data_app, name="data")
 
 F = TypeVar("F", bound=Callable[..., Any])
@@ -44,19 +45,26 @@ def _clean_errors(func: F) -> F:
 
 
 SpecArg = Annotated[
-    str, typer.Argument(help="A task name (e.g. maze2d-umaze), a Minari dataset id, or an HDF5 path.")
+    str,
+    typer.Argument(help="A task name (e.g. maze2d-umaze), a Minari dataset id, or an HDF5 path."),
 ]
 TaskOpt = Annotated[
     str | None,
-    typer.Option(help="Validate against this task's environment sizes (default: the task named by SPEC)."),
+    typer.Option(
+        help="Validate against this task's environment sizes (default: the task named by SPEC)."
+    ),
 ]
 
 
 @data_app.command("build")
 @_clean_errors
 def data_build(
-    task: Annotated[str, typer.Argument(help="Task to build, e.g. maze2d-umaze or maze2d-large-dense.")],
-    steps: Annotated[int | None, typer.Option(help="Number of steps (default: D4RL's size).")] = None,
+    task: Annotated[
+        str, typer.Argument(help="Task to build, e.g. maze2d-umaze or maze2d-large-dense.")
+    ],
+    steps: Annotated[
+        int | None, typer.Option(help="Number of steps (default: D4RL's size).")
+    ] = None,
     seed: Annotated[int, typer.Option(help="Seed of the environment and of all noise.")] = 0,
     force: Annotated[bool, typer.Option("--force", help="Replace an existing dataset.")] = False,
     quiet: Annotated[bool, typer.Option("--quiet", help="No progress bar.")] = False,
@@ -80,7 +88,9 @@ def data_build(
 
 @data_app.command("info")
 @_clean_errors
-def data_info(spec: SpecArg, task: TaskOpt = None, as_json: Annotated[bool, typer.Option("--json")] = False) -> None:
+def data_info(
+    spec: SpecArg, task: TaskOpt = None, as_json: Annotated[bool, typer.Option("--json")] = False
+) -> None:
     """Load a dataset (validated) and print its statistics, hash and origin."""
     from doctor_rl.data.loaders import load
 
@@ -151,11 +161,15 @@ def data_list() -> None:
         status = ", ".join(present) if present else f"missing ({buildable})"
         typer.echo(f"  {name:<28} {status}")
     root = minari_io.datasets_root()
-    others = sorted(
-        str(p.parent.relative_to(root))
-        for p in root.glob("**/data")
-        if p.is_dir() and str(p.parent.relative_to(root)) not in known
-    ) if root.is_dir() else []
+    others = (
+        sorted(
+            str(p.parent.relative_to(root))
+            for p in root.glob("**/data")
+            if p.is_dir() and str(p.parent.relative_to(root)) not in known
+        )
+        if root.is_dir()
+        else []
+    )
     for dataset_id in others:
         typer.echo(f"  {'(other)':<28} {dataset_id}")
 
@@ -169,7 +183,7 @@ def data_validate(
         bool,
         typer.Option(
             "--close-last-episode",
-            help="Accept an HDF5 file whose last episode has no end, marking it truncated (reported).",
+            help="Accept an HDF5 file whose last episode has no end; mark it truncated.",
         ),
     ] = False,
 ) -> None:
@@ -203,4 +217,4 @@ def main() -> None:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    main()

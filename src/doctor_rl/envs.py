@@ -27,7 +27,10 @@ def register_robotics_envs() -> None:
         _registered = True
 
 
-class MazeEvaluation(gym.Wrapper[np.ndarray, np.ndarray, dict[str, np.ndarray], np.ndarray]):
+_DictObs = dict[str, np.ndarray]
+
+
+class MazeEvaluation(gym.Wrapper[np.ndarray, np.ndarray, _DictObs, np.ndarray]):
     """D4RL's Maze2D evaluation on Gymnasium-Robotics PointMaze.
 
     The goal sits exactly at the centre of D4RL's goal cell (Gymnasium would add
@@ -36,15 +39,18 @@ class MazeEvaluation(gym.Wrapper[np.ndarray, np.ndarray, dict[str, np.ndarray], 
     D4RL's ``[x, y, vx, vy]``.
     """
 
-    def __init__(self, env: gym.Env[dict[str, np.ndarray], np.ndarray], goal_cell: tuple[int, int]):
-        super().__init__(env)
+    def __init__(self, env: gym.Env[_DictObs, np.ndarray], goal_cell: tuple[int, int]):
+        # Gymnasium types Wrapper.__init__ with the wrapper's own observation type.
+        super().__init__(env)  # type: ignore[arg-type]
         self.goal_cell = np.array(goal_cell)
         self.observation_space = env.observation_space["observation"]  # type: ignore[index]
 
     def reset(
         self, *, seed: int | None = None, options: dict[str, Any] | None = None
     ) -> tuple[np.ndarray, dict[str, Any]]:
-        obs, info = self.env.reset(seed=seed, options={"goal_cell": self.goal_cell, **(options or {})})
+        obs, info = self.env.reset(
+            seed=seed, options={"goal_cell": self.goal_cell, **(options or {})}
+        )
         maze_env: Any = self.env.unwrapped
         maze_env.goal = maze_env.maze.cell_rowcol_to_xy(self.goal_cell)
         maze_env.update_target_site_pos()

@@ -150,8 +150,12 @@ def _build_registry() -> dict[str, Task]:
                 obs_dim=4,
                 act_dim=2,
                 d4rl_reference=_MAZE_D4RL[(maze, reward_type)],
-                local_reference=None if local is None else ReferenceScores(*local, _MAZE_REFERENCE_SOURCE),
-                minari_id=f"D4RL/pointmaze/{maze}" + ("-dense" if reward_type == "dense" else "") + "-v2",
+                local_reference=None
+                if local is None
+                else ReferenceScores(*local, _MAZE_REFERENCE_SOURCE),
+                minari_id=f"D4RL/pointmaze/{maze}"
+                + ("-dense" if reward_type == "dense" else "")
+                + "-v2",
                 obs_key="observation",
                 goal_cell=spec["goal_cell"],
                 maze=maze,

@@ -51,8 +51,11 @@ def load_hdf5(
                 if key not in file:
                     if key == "next_observations":
                         continue
-                    raise DatasetError(source, "is missing (a D4RL file needs all of "
-                                       f"{', '.join(D4RL_KEYS)})", field=key)
+                    raise DatasetError(
+                        source,
+                        f"is missing (a D4RL file needs all of {', '.join(D4RL_KEYS)})",
+                        field=key,
+                    )
                 node = file[key]
                 if not isinstance(node, h5py.Dataset):
                     raise DatasetError(source, "is a group, expected an array", field=key)
@@ -173,8 +176,10 @@ def resolve_source(spec: str, task: str | None = None) -> tuple[str, str, Task |
         for dataset_id in candidates:
             if minari_io.is_local(dataset_id):
                 return "minari", dataset_id, resolved
-        hint = f"build it with `doctor-rl data build {spec}`" if named.family == "maze2d" else (
-            "its local build is not available yet"
+        hint = (
+            f"build it with `doctor-rl data build {spec}`"
+            if named.family == "maze2d"
+            else ("its local build is not available yet")
         )
         official = (
             f", or get the official one with `minari download {named.minari_id}`"
@@ -187,9 +192,41 @@ def resolve_source(spec: str, task: str | None = None) -> tuple[str, str, Task |
     return "minari", spec, resolved
 
 
-def load(spec: str, task: str | None = None, *, close_open_last_episode: bool = False) -> EpisodeDataset:
+def load(
+    spec: str, task: str | None = None, *, close_open_last_episode: bool = False
+) -> EpisodeDataset:
     """Load whatever ``spec`` names (see :func:`resolve_source`), validated for ``task``."""
     kind, name, resolved = resolve_source(spec, task)
     if kind == "hdf5":
         return load_hdf5(name, resolved, close_open_last_episode=close_open_last_episode)
     return load_minari(name, resolved)
+
+
+def save_hdf5(dataset: EpisodeDataset, path: str | Path) -> Path:
+    """Write ``dataset`` as a D4RL-format HDF5 file (atomically: temporary name, then rename).
+
+    Episode ends go to ``terminals`` / ``timeouts``; ``next_observations`` is written
+    when each episode's final observation is known, so a round trip is exact.
+    """
+    import os
+
+    import h5py
+
+    target = Path(path)
+    tmp = target.with_name(f".{target.name}.tmp")
+    try:
+        with h5py.File(tmp, "w") as file:
+            file["observations"] = dataset.observations
+            file["actions"] = dataset.actions
+            file["rewards"] = dataset.rewards
+            file["terminals"] = dataset.terminations
+            file["timeouts"] = dataset.truncations
+            if dataset.final_observations is not None:
+                next_obs = np.empty_like(dataset.observations)
+                next_obs[:-1] = dataset.observations[1:]
+                next_obs[dataset.episode_starts[1:] - 1] = dataset.final_observations
+                file["next_observations"] = next_obs
+        os.replace(tmp, target)
+    finally:
+        tmp.unlink(missing_ok=True)
+    return target

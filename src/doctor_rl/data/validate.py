@@ -54,9 +54,7 @@ def _as_float(source: str, name: str, value: Any, ndim: int) -> NDArray[np.float
     if ndim == 1 and array.ndim == 2 and array.shape[1] == 1:
         array = array[:, 0]
     if array.ndim != ndim:
-        raise DatasetError(
-            source, f"must be {ndim}-D, got shape {tuple(array.shape)}", field=name
-        )
+        raise DatasetError(source, f"must be {ndim}-D, got shape {tuple(array.shape)}", field=name)
     return array.astype(np.float32, copy=False)
 
 
