@@ -59,8 +59,13 @@ def test_noise_free_controller_reaches_its_goals(task: str) -> None:
     finished = ds.episode_lengths[:-1]  # the last episode is cut by the step budget
     assert finished.size >= 20
     assert (finished < limit).mean() >= 0.95
-    # A reached goal means the ball sits on it: the last step of the episode is rewarded.
-    assert ds.rewards[ds.episode_starts[1:-1] - 1].mean() >= 0.95
+    # A reached goal means the ball rests on a cell centre when its episode ends.
+    register_robotics_envs()
+    grid = MazeGrid(gym.make(get_task(task).env_id).unwrapped.maze.maze_map)
+    centres = np.array([grid.cell_center(c) for c in grid.free_cells])
+    reached = ds.final_observations[:-1][finished < limit, :2]
+    nearest = np.linalg.norm(reached[:, None] - centres[None], axis=-1).min(axis=1)
+    assert (nearest < 0.15).all()
 
 
 def test_recipe_shape(tiny_maze: EpisodeDataset) -> None:
@@ -73,7 +78,18 @@ def test_recipe_shape(tiny_maze: EpisodeDataset) -> None:
     assert ds.episode_lengths.max() <= get_task("maze2d-umaze").max_episode_steps
     # Continuing: the next episode starts where the previous one left the ball.
     np.testing.assert_allclose(ds.final_observations[:-1], ds.observations[ds.episode_starts[1:-1]])
-    assert set(np.unique(ds.rewards)) <= {0.0, 1.0}
+    # Rewards are D4RL's relabelling: the post-step position against the fixed goal.
+    register_robotics_envs()
+    grid = MazeGrid(gym.make("PointMaze_UMaze-v3").unwrapped.maze.maze_map)
+    goal = np.array(grid.cell_center(get_task("maze2d-umaze").goal_cell))
+    next_positions = np.empty((ds.num_steps, 2), dtype=np.float32)
+    next_positions[:-1] = ds.observations[1:, :2]
+    next_positions[ds.episode_starts[1:] - 1] = ds.final_observations[:, :2]
+    expected = (np.linalg.norm(next_positions - goal, axis=1) <= 0.45).astype(np.float32)
+    mismatch = np.abs(expected - ds.rewards) > 0
+    # float32 storage of positions can flip a reward at the radius itself, nowhere else.
+    assert mismatch.sum() <= 2
+    assert set(np.unique(ds.rewards)) <= {0.0, 1.0} and ds.rewards.sum() > 0
 
 
 def test_build_writes_minari_with_metadata(minari_root: Path) -> None:

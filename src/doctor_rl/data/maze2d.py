@@ -13,6 +13,11 @@ controller) drove the point mass through the maze and never reset it:
   0.1 per step) or the episode's step limit hits, that step ends the episode and a
   new goal is drawn — the ball is not reset.
 
+Rewards are then relabelled, as D4RL did (``relabel_maze2d_rewards.py``), against
+the task's *fixed evaluation goal* (the centre of D4RL's goal cell), on the ball's
+position after the step, exactly as the evaluation environment computes them:
+sparse ``1(d ≤ 0.45)`` or dense ``exp(−d)``.
+
 Episode ends are stored as *truncations*: the task is continuing, nothing
 terminates. D4RL's script kept the pre-step observation after an episode end (a
 bug); here the next episode starts from where the ball really is. The last
@@ -33,6 +38,7 @@ from doctor_rl.data.dataset import EpisodeDataset
 from doctor_rl.tasks import LOCAL_LABEL, Task, get_task
 
 Cell = tuple[int, int]
+SUCCESS_RADIUS = 0.45  # Gymnasium-Robotics PointMaze's goal radius (D4RL used 0.5)
 # Neighbour order fixes the tie-break between equally short paths.
 _MOVES: tuple[Cell, ...] = ((-1, 0), (1, 0), (0, -1), (0, 1))
 
@@ -181,6 +187,9 @@ class Maze2DRecipe:
             "env_kwargs": {"continuing_task": True, "reset_target": False},
             "episode_step_limit": task.max_episode_steps,
             "episode_end": "goal reached or step limit; stored as a truncation",
+            "reward": f"{task.reward_type}, relabelled against the fixed evaluation goal cell "
+            f"{task.goal_cell} (D4RL relabel_maze2d_rewards.py), post-step position, "
+            f"radius {SUCCESS_RADIUS}",
             **asdict(self),
         }
 
@@ -225,6 +234,9 @@ def build_maze2d(
         env.update_target_site_pos()
         controller.set_goal(cell, x, y)
 
+    assert task.goal_cell is not None
+    eval_goal = grid.cell_center(task.goal_cell)
+    dense = task.reward_type == "dense"
     obs = env.reset(seed=seed)[0]["observation"]
     new_goal(float(obs[0]), float(obs[1]))
     episode_step = 0
@@ -237,9 +249,11 @@ def build_maze2d(
         end = reached or episode_step >= task.max_episode_steps or t == steps - 1
         observations[t] = obs
         actions[t] = action
-        next_obs, reward, _, _, _ = env.step(action)
-        rewards[t] = reward
-        obs = next_obs["observation"]
+        obs = env.step(action)[0]["observation"]
+        # D4RL relabels the rewards against the fixed evaluation goal
+        # (scripts/generation/relabel_maze2d_rewards.py), not the goal the controller chased.
+        distance = math.hypot(float(obs[0]) - eval_goal[0], float(obs[1]) - eval_goal[1])
+        rewards[t] = math.exp(-distance) if dense else float(distance <= SUCCESS_RADIUS)
         if end:
             ends[t] = True
             finals.append(obs.astype(np.float32))
