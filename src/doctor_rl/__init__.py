@@ -4,6 +4,15 @@
 libraries are imported by the modules that use them.
 """
 
+from typing import Any
+
 __version__ = "0.1.0"
 
-__all__ = ["__version__"]
+__all__ = ["__version__", "load"]
+
+
+def load(path: Any) -> Any:
+    """Load a trained agent from a run folder (see :class:`doctor_rl.agent.Agent`)."""
+    from doctor_rl.agent import Agent
+
+    return Agent.load(path)

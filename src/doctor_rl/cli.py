@@ -35,7 +35,7 @@ def _clean_errors(func: F) -> F:
             return func(*args, **kwargs)
         except DatasetError as exc:
             typer.echo(f"error: {exc}", err=True)
-        except (FileExistsError, NotImplementedError, ValueError) as exc:
+        except (FileExistsError, FileNotFoundError, NotImplementedError, ValueError) as exc:
             typer.echo(f"error: {exc}", err=True)
         except KeyError as exc:
             typer.echo(f"error: {exc.args[0] if exc.args else exc}", err=True)
@@ -197,6 +197,136 @@ def data_validate(
         f"ok: {dataset.source}: {dataset.num_episodes} episodes, {dataset.num_steps} steps, "
         f"sha256 {dataset.content_hash()}"
     )
+
+
+@app.command("train")
+@_clean_errors
+def train(
+    task: Annotated[str, typer.Option(help="Task name, e.g. maze2d-umaze.")] = "maze2d-umaze",
+    preset_name: Annotated[str, typer.Option("--preset", help="paper, cpu or tiny.")] = "cpu",
+    seed: Annotated[
+        int, typer.Option(help="Seed of sampling, masks, initialisation, dropout.")
+    ] = 0,
+    out: Annotated[
+        str, typer.Option(help="Run folder (checkpoints, logs, config).")
+    ] = "runs/doctor",
+    dataset: Annotated[str | None, typer.Option(help="Dataset spec; default: the task's.")] = None,
+    steps: Annotated[int | None, typer.Option(help="Override the preset's step count.")] = None,
+    discount: Annotated[float | None, typer.Option(help="Override γ.")] = None,
+    value_design: Annotated[str | None, typer.Option(help="causal, paper or iql.")] = None,
+    bf16: Annotated[bool | None, typer.Option("--bf16/--no-bf16", help="bf16 autocast.")] = None,
+    threads: Annotated[int | None, typer.Option(help="torch threads.")] = None,
+    resume: Annotated[bool, typer.Option("--resume", help="Continue the run in --out.")] = False,
+    quiet: Annotated[bool, typer.Option("--quiet", help="No progress bar.")] = False,
+) -> None:
+    """Train Doctor offline (paper Eq. 6) and checkpoint into --out."""
+    from pathlib import Path
+
+    from doctor_rl.config import TrainConfig, preset
+    from doctor_rl.train import Trainer
+
+    run_dir = Path(out)
+    if resume and (run_dir / "config.json").is_file():
+        config = TrainConfig.load(run_dir / "config.json")
+        if steps is not None:
+            config.steps = steps
+    else:
+        overrides: dict[str, Any] = {"seed": seed, "dataset": dataset}
+        for key, value in (
+            ("steps", steps),
+            ("discount", discount),
+            ("value_design", value_design),
+            ("bf16", bf16),
+            ("threads", threads),
+        ):
+            if value is not None:
+                overrides[key] = value
+        config = preset(preset_name, task=task, **overrides)
+    summary = Trainer(config, run_dir, progress=not quiet).train(resume=resume)
+    checkpoint = run_dir / summary["checkpoint"]
+    typer.echo(f"trained {summary['steps']} steps in {summary['wall_s']} s → {checkpoint}")
+
+
+@app.command("eval")
+@_clean_errors
+def eval_command(
+    run: Annotated[str, typer.Argument(help="Run folder (or one checkpoint folder).")],
+    target_return: Annotated[
+        float | None, typer.Option(help="Desired return (token units).")
+    ] = None,
+    target_score: Annotated[
+        float | None, typer.Option(help="Desired normalised score instead.")
+    ] = None,
+    episodes: Annotated[int, typer.Option(help="Episodes, run in parallel.")] = 10,
+    seed: Annotated[int, typer.Option(help="Episode i is seeded seed + i.")] = 0,
+    num_candidates: Annotated[int, typer.Option(help="N of the double check (1: off).")] = 300,
+    mode: Annotated[
+        str, typer.Option(help="alignment (argmin |q − R|) or max (argmax q).")
+    ] = "alignment",
+    return_window: Annotated[
+        float | None, typer.Option(help="δ; default 5% of the data's max return.")
+    ] = None,
+    out: Annotated[
+        str | None, typer.Option(help="Result JSON path; default RUN/eval/….json.")
+    ] = None,
+    quiet: Annotated[bool, typer.Option("--quiet")] = False,
+) -> None:
+    """Evaluate a trained run at a target return; print mean ± std and the normalised score."""
+    from pathlib import Path
+
+    from doctor_rl.agent import load
+    from doctor_rl.double_check import DoubleCheckConfig
+    from doctor_rl.evaluate import evaluate
+
+    if mode not in ("alignment", "max"):
+        raise ValueError(f"--mode must be alignment or max, got {mode}")
+    agent = load(run)
+    target = agent._targets(target_return, target_score)
+    check = DoubleCheckConfig(num_candidates=num_candidates, mode=mode, return_window=return_window)  # type: ignore[arg-type]
+    result = evaluate(
+        agent, target, episodes=episodes, seed=seed, double_check=check, progress=not quiet
+    )
+    path = (
+        Path(out)
+        if out
+        else agent.run_dir / "eval" / f"target_{target:g}_seed{seed}_N{num_candidates}_{mode}.json"
+    )
+    result.save(path)
+    typer.echo(
+        f"{agent.task.name}: target {target:.3f} → achieved {result.mean:.2f} ± {result.std:.2f} "
+        f"(discounted {result.discounted_returns.mean():.2f}), normalised "
+        f"{result.normalized.mean():.1f} ± {result.normalized.std():.1f} "
+        f"[{result.payload['reference']['kind']} reference]; wrote {path}"
+    )
+
+
+@app.command("quickstart")
+@_clean_errors
+def quickstart(
+    out: Annotated[str, typer.Option(help="Output folder.")] = "runs/quickstart",
+    dataset_steps: Annotated[int, typer.Option(help="Size of the Maze2D umaze dataset.")] = 100_000,
+    preset_name: Annotated[str, typer.Option("--preset")] = "cpu",
+    seed: Annotated[int, typer.Option()] = 0,
+    episodes: Annotated[int, typer.Option()] = 10,
+    num_candidates: Annotated[int, typer.Option()] = 100,
+    quiet: Annotated[bool, typer.Option("--quiet")] = False,
+) -> None:
+    """Build a small Maze2D umaze dataset, train, evaluate at three targets, print and plot."""
+    from pathlib import Path
+
+    from doctor_rl.experiments.quickstart import format_table, run_quickstart
+
+    summary = run_quickstart(
+        Path(out),
+        dataset_steps=dataset_steps,
+        preset_name=preset_name,
+        seed=seed,
+        episodes=episodes,
+        num_candidates=num_candidates,
+        progress=not quiet,
+    )
+    typer.echo(format_table(summary))
+    typer.echo(f"wrote {Path(out) / 'quickstart.png'} and {Path(out) / 'quickstart.json'}")
 
 
 @app.command("tasks")

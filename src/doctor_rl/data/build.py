@@ -29,15 +29,17 @@ def build_dataset(
     *,
     overwrite: bool = False,
     progress: bool = True,
+    dataset_id: str | None = None,
 ) -> BuildResult:
-    """Build the task's dataset by its recipe and write it to the user's Minari folder."""
+    """Build the task's dataset by its recipe and write it to the user's Minari folder
+    (as ``doctor-rl/<task>-v0`` unless ``dataset_id`` says otherwise)."""
     task = get_task(task_name)
     if task.family != "maze2d":
         raise NotImplementedError(
             f"no local recipe for {task_name} yet: only Maze2D datasets can be built "
             "(locomotion builds are planned; Adroit data must be loaded from Minari or D4RL)"
         )
-    dataset_id = task.local_dataset_id
+    dataset_id = dataset_id or task.local_dataset_id
     if minari_io.is_local(dataset_id) and not overwrite:
         raise FileExistsError(
             f"{dataset_id} already exists at {minari_io.dataset_path(dataset_id)}; "

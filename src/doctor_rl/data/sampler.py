@@ -4,7 +4,9 @@ Two-step sampling: pick a trajectory uniformly, then a window of ``window``
 consecutive steps uniformly inside it. Windows never cross an episode boundary;
 an episode shorter than the window (or, with ``partial_windows``, a window that
 runs past the episode's end) is padded with zeros and ``mask`` is False there.
-Batches are float32 / int64 / bool numpy arrays, ready for ``torch.from_numpy``.
+Batches are float32 / int64 / bool numpy arrays, ready for ``torch.from_numpy``:
+``observations, actions, rewards, returns_to_go, terminations, timesteps, mask,
+episode_index``.
 """
 
 from __future__ import annotations
@@ -57,6 +59,7 @@ class WindowSampler:
             "actions": ds.actions[index],
             "rewards": ds.rewards[index],
             "returns_to_go": self.returns_to_go[index],
+            "terminations": ds.terminations[index] & mask,
             "timesteps": self._timesteps[index].astype(np.int64),
             "mask": mask,
             "episode_index": episodes.astype(np.int64),

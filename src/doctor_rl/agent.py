@@ -1,0 +1,105 @@
+"""A trained Doctor, loaded from its run folder: ``doctor_rl.load(path)``."""
+
+from __future__ import annotations
+
+import json
+from dataclasses import replace
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from doctor_rl.checkpoint import latest_checkpoint, load_weights
+from doctor_rl.config import TrainConfig
+from doctor_rl.doctor import Doctor, Normalization
+from doctor_rl.double_check import BatchedDoctorPolicy, DoctorPolicy, DoubleCheckConfig
+from doctor_rl.tasks import Task, get_task
+
+
+class Agent:
+    def __init__(
+        self,
+        run_dir: Path,
+        checkpoint: Path,
+        config: TrainConfig,
+        normalization: Normalization,
+        doctor: Doctor,
+        dataset_record: dict[str, Any],
+    ):
+        self.run_dir = run_dir
+        self.checkpoint = checkpoint
+        self.config = config
+        self.normalization = normalization
+        self.doctor = doctor.eval()
+        self.dataset_record = dataset_record
+
+    @classmethod
+    def load(cls, path: str | Path) -> Agent:
+        """``path``: a run folder (its latest checkpoint) or one checkpoint folder."""
+        path = Path(path)
+        if (path / "weights.safetensors").is_file():
+            checkpoint, run_dir = path, path.parent.parent
+        else:
+            run_dir = path
+            found = latest_checkpoint(run_dir) if (run_dir / "config.json").is_file() else None
+            if found is None:
+                raise FileNotFoundError(
+                    f"{path} is not a doctor-rl run folder (no checkpoint found)"
+                )
+            checkpoint = found
+        config = TrainConfig.load(run_dir / "config.json")
+        normalization = Normalization(**json.loads((run_dir / "normalization.json").read_text()))
+        dataset_record = json.loads((run_dir / "dataset.json").read_text())
+        task = get_task(config.task)
+        doctor = Doctor(
+            task.obs_dim, task.act_dim, config.resolved_context(), config.model, config.value_design
+        )
+        load_weights(checkpoint, doctor)
+        return cls(run_dir, checkpoint, config, normalization, doctor, dataset_record)
+
+    @property
+    def task(self) -> Task:
+        return get_task(self.config.task)
+
+    def target_from_score(self, target_score: float) -> float:
+        """The return whose normalised score (task reference) is ``target_score``."""
+        ref = self.task.reference()
+        return ref.min_score + target_score / 100.0 * (ref.max_score - ref.min_score)
+
+    def _targets(self, target_return: float | None, target_score: float | None) -> float:
+        if (target_return is None) == (target_score is None):
+            raise ValueError("give exactly one of target_return and target_score")
+        return target_return if target_return is not None else self.target_from_score(target_score)  # type: ignore[arg-type]
+
+    def batched_policy(
+        self,
+        target_returns: np.ndarray,
+        double_check: DoubleCheckConfig | None = None,
+        seed: int = 0,
+    ) -> BatchedDoctorPolicy:
+        return BatchedDoctorPolicy(
+            self.doctor,
+            self.normalization,
+            self.config.discount,
+            np.asarray(target_returns, dtype=np.float64),
+            double_check or DoubleCheckConfig(),
+            seed,
+        )
+
+    def policy(
+        self,
+        target_return: float | None = None,
+        *,
+        target_score: float | None = None,
+        seed: int = 0,
+        **double_check: Any,
+    ) -> DoctorPolicy:
+        """A single-environment policy aiming at ``target_return`` (or a normalised
+        ``target_score``); keyword arguments set :class:`DoubleCheckConfig` fields."""
+        config = replace(DoubleCheckConfig(), **double_check)
+        target = self._targets(target_return, target_score)
+        return DoctorPolicy(self.batched_policy(np.array([target]), config, seed))
+
+
+def load(path: str | Path) -> Agent:
+    return Agent.load(path)

@@ -1,0 +1,140 @@
+"""Checkpoints: safetensors for tensors, JSON for everything else; nothing is pickled.
+
+A run folder holds ``config.json``, ``normalization.json``, ``dataset.json`` and
+``checkpoints/step_XXXXXXXX/`` with
+
+- ``weights.safetensors``: ``online.*`` (the model) and ``target.*`` (its EMA copy);
+- ``optimizer.safetensors``: every optimizer's tensor state, plus the torch RNG state;
+- ``state.json``: step, optimizer hyper-parameters, sampler and mask RNG states.
+
+``checkpoints/LATEST`` names the newest complete checkpoint. Each checkpoint is
+written under a temporary name and renamed, and LATEST is replaced atomically, so
+an interrupted save never leaves a half-written checkpoint in use.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+from collections.abc import Mapping
+from pathlib import Path
+from typing import Any
+
+import torch
+from safetensors.torch import load_file, save_file
+from torch import nn
+from torch.optim import Optimizer
+
+LATEST = "LATEST"
+
+
+def _write_text_atomic(path: Path, text: str) -> None:
+    tmp = path.with_name(f".{path.name}.tmp")
+    tmp.write_text(text)
+    os.replace(tmp, path)
+
+
+def write_json(path: Path, payload: dict[str, Any]) -> None:
+    _write_text_atomic(path, json.dumps(payload, indent=2) + "\n")
+
+
+def _optimizer_tensors(
+    name: str, optimizer: Optimizer
+) -> tuple[dict[str, torch.Tensor], dict[str, Any]]:
+    state = optimizer.state_dict()
+    tensors: dict[str, torch.Tensor] = {}
+    scalars: dict[str, dict[str, Any]] = {}
+    for param_id, entries in state["state"].items():
+        for key, value in entries.items():
+            if torch.is_tensor(value):
+                tensors[f"{name}.{param_id}.{key}"] = value.detach().clone().contiguous()
+            else:
+                scalars.setdefault(str(param_id), {})[key] = value
+    return tensors, {"param_groups": state["param_groups"], "scalars": scalars}
+
+
+def _restore_optimizer(
+    name: str, optimizer: Optimizer, tensors: dict[str, torch.Tensor], meta: dict[str, Any]
+) -> None:
+    state: dict[int, dict[str, Any]] = {}
+    prefix = f"{name}."
+    for key, value in tensors.items():
+        if key.startswith(prefix):
+            param_id, entry = key[len(prefix) :].split(".", 1)
+            state.setdefault(int(param_id), {})[entry] = value
+    for param_id, entries in meta["scalars"].items():
+        state.setdefault(int(param_id), {}).update(entries)
+    groups = meta["param_groups"]
+    for group in groups:
+        if "betas" in group:
+            group["betas"] = tuple(group["betas"])
+    optimizer.load_state_dict({"state": state, "param_groups": groups})
+
+
+def save_checkpoint(
+    run_dir: Path,
+    step: int,
+    online: nn.Module,
+    target: nn.Module,
+    optimizers: Mapping[str, Optimizer],
+    state: dict[str, Any],
+) -> Path:
+    """Write checkpoint ``step`` and point LATEST at it; returns its folder."""
+    folder = run_dir / "checkpoints" / f"step_{step:08d}"
+    tmp = folder.with_name(f".{folder.name}.tmp")
+    shutil.rmtree(tmp, ignore_errors=True)
+    tmp.mkdir(parents=True)
+    weights = {
+        f"online.{k}": v.detach().clone().contiguous() for k, v in online.state_dict().items()
+    }
+    weights.update(
+        {f"target.{k}": v.detach().clone().contiguous() for k, v in target.state_dict().items()}
+    )
+    save_file(weights, str(tmp / "weights.safetensors"))
+    optimizer_tensors: dict[str, torch.Tensor] = {"rng.torch": torch.get_rng_state()}
+    optimizer_meta: dict[str, Any] = {}
+    for name, optimizer in optimizers.items():
+        tensors, meta = _optimizer_tensors(name, optimizer)
+        optimizer_tensors.update(tensors)
+        optimizer_meta[name] = meta
+    save_file(optimizer_tensors, str(tmp / "optimizer.safetensors"))
+    write_json(tmp / "state.json", {"step": step, "optimizers": optimizer_meta, **state})
+    if folder.exists():
+        shutil.rmtree(folder)
+    tmp.rename(folder)
+    _write_text_atomic(run_dir / "checkpoints" / LATEST, folder.name + "\n")
+    return folder
+
+
+def latest_checkpoint(run_dir: Path) -> Path | None:
+    pointer = run_dir / "checkpoints" / LATEST
+    if not pointer.is_file():
+        return None
+    folder = run_dir / "checkpoints" / pointer.read_text().strip()
+    if not (folder / "state.json").is_file():
+        raise FileNotFoundError(f"{pointer} names {folder.name}, which is incomplete or missing")
+    return folder
+
+
+def load_weights(folder: Path, module: nn.Module, prefix: str = "online") -> None:
+    tensors = load_file(str(folder / "weights.safetensors"))
+    wanted = {k[len(prefix) + 1 :]: v for k, v in tensors.items() if k.startswith(prefix + ".")}
+    module.load_state_dict(wanted)
+
+
+def load_checkpoint(
+    folder: Path,
+    online: nn.Module,
+    target: nn.Module,
+    optimizers: Mapping[str, Optimizer],
+) -> dict[str, Any]:
+    """Restore weights, optimizers and the torch RNG; return ``state.json``."""
+    load_weights(folder, online, "online")
+    load_weights(folder, target, "target")
+    state: dict[str, Any] = json.loads((folder / "state.json").read_text())
+    tensors = load_file(str(folder / "optimizer.safetensors"))
+    for name, optimizer in optimizers.items():
+        _restore_optimizer(name, optimizer, tensors, state["optimizers"][name])
+    torch.set_rng_state(tensors["rng.torch"])
+    return state

@@ -1,0 +1,142 @@
+"""Configuration of a Doctor run, and the presets ``paper``, ``cpu`` and ``tiny``.
+
+One dataclass with a comment on every field; a run stores it as ``config.json`` and
+everything about the run can be rebuilt from it. Presets differ only in sizes and
+budgets; task-family defaults (context length, expectile) come from paper D.2.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Literal
+
+from doctor_rl.tasks import Family, get_task
+
+ValueDesign = Literal["causal", "paper", "iql"]
+SelectionMode = Literal["alignment", "max"]
+
+# Paper D.2: context length and expectile per task family.
+CONTEXT_BY_FAMILY: dict[Family, int] = {"locomotion": 4, "maze2d": 10, "adroit": 12}
+EXPECTILE_BY_FAMILY: dict[Family, float] = {"locomotion": 0.7, "maze2d": 0.9, "adroit": 0.8}
+
+
+@dataclass
+class ModelConfig:
+    width: int = 512  # embedding dimension of every token (paper: 512)
+    encoder_layers: int = 2  # bidirectional encoder blocks (paper: 2)
+    decoder_layers: int = 1  # bidirectional decoder blocks (paper: 1)
+    heads: int = 4  # attention heads (paper: 4)
+    dropout: float = 0.1  # dropout in attention and MLPs (paper: 0.1)
+    timestep_embedding: bool = True  # add the absolute timestep, as DT does (METHOD.md §2)
+    max_timestep: int = 1000  # largest timestep the embedding covers (longer episodes clip)
+    value_width: int = 512  # hidden width of the Q head (paper: one 512-wide ReLU layer)
+
+
+@dataclass
+class TrainConfig:
+    task: str = "maze2d-umaze"  # task name from the registry
+    dataset: str | None = None  # dataset spec (task name, Minari id, HDF5 path); None: the task's
+    context: int | None = None  # window length K; None: paper D.2 per family (4 / 10 / 12)
+    batch_size: int = 1024  # windows per step (paper: 1024)
+    steps: int = 140_000  # gradient steps (paper: 140k)
+    lr: float = 1e-4  # AdamW learning rate of the transformer (paper: 1e-4)
+    weight_decay: float = 0.005  # AdamW weight decay (paper: 0.005)
+    betas: tuple[float, float] = (0.9, 0.999)  # AdamW betas (paper)
+    warmup_steps: int = 40_000  # linear warmup, then cosine decay to lr_floor · lr (paper: 40k)
+    lr_floor: float = 0.1  # fraction of lr left at the end of the decay
+    value_lr: float = 1e-4  # Adam learning rate of the Q head (paper: 1e-4)
+    value_weight_decay: float = 5e-4  # Adam weight decay of the Q head (paper: 5e-4)
+    grad_clip: float = 1.0  # global gradient-norm clip
+    discount: float = (
+        0.99  # γ of the TD target, the return tokens and the target update (paper: 0.99)
+    )
+    expectile: float | None = None  # ν of Eq. 5; None: paper per family (0.7 / 0.9 / 0.8)
+    td_weight: float = 1.0  # weight of the TD loss in Eq. 6
+    target_ema: float = 0.005  # Polyak rate of the EMA target used for the bootstrap
+    value_design: ValueDesign = "causal"  # see doctor_rl.value (METHOD.md §4)
+    mask_ratios: tuple[float, ...] = (0.6, 0.7, 0.8, 0.85, 0.9, 0.95, 1.0)  # paper D.1
+    inference_mask_prob: float = 0.5  # share of batches masked like inference (MTM's AUTO_MASK)
+    state_std_floor: float = 1e-3  # lower bound on the state std used for z-scoring
+    bf16: bool = True  # bf16 autocast on CPU (1.5–2× faster at width 512 here)
+    threads: int | None = None  # torch threads; None: torch's default
+    seed: int = 0  # seeds the sampler, masks, initialisation and dropout
+    checkpoint_every: int = 1000  # steps between checkpoints (and one at the end)
+    log_every: int = 50  # steps between CSV / TensorBoard rows
+    tensorboard: bool = False  # also write TensorBoard logs (needs the tensorboard extra)
+    model: ModelConfig = field(default_factory=ModelConfig)
+
+    def resolved_context(self) -> int:
+        return self.context or CONTEXT_BY_FAMILY[get_task(self.task).family]
+
+    def resolved_expectile(self) -> float:
+        return self.expectile or EXPECTILE_BY_FAMILY[get_task(self.task).family]
+
+    def to_dict(self) -> dict[str, Any]:
+        return dataclasses.asdict(self)
+
+    @classmethod
+    def from_dict(cls, data: dict[str, Any]) -> TrainConfig:
+        data = dict(data)
+        model = ModelConfig(**data.pop("model", {}))
+        for key in ("betas", "mask_ratios"):
+            if key in data:
+                data[key] = tuple(data[key])
+        known = {f.name for f in dataclasses.fields(cls)}
+        unknown = set(data) - known
+        if unknown:
+            raise ValueError(f"unknown config fields: {', '.join(sorted(unknown))}")
+        return cls(model=model, **data)
+
+    def save(self, path: Path) -> None:
+        path.write_text(json.dumps(self.to_dict(), indent=2) + "\n")
+
+    @classmethod
+    def load(cls, path: Path) -> TrainConfig:
+        return cls.from_dict(json.loads(path.read_text()))
+
+
+def preset(name: str, task: str = "maze2d-umaze", **overrides: Any) -> TrainConfig:
+    """``paper``: D.2 exactly. ``cpu``: trains and evaluates Maze2D umaze in minutes on
+    2 cores (chosen by measurement, see docs/results/perf.md). ``tiny``: tests."""
+    if name == "paper":
+        config = TrainConfig(task=task)
+    elif name == "cpu":
+        # Measured here (docs/results/perf.md): at width 128 bf16 is slower than fp32 and
+        # dropout's random numbers are ~40% of a step, so fp32 without dropout; 5000
+        # steps of batch 64 (~0.1 s each) keep the README's main job within 15 minutes.
+        config = TrainConfig(
+            task=task,
+            batch_size=64,
+            steps=5000,
+            warmup_steps=500,
+            checkpoint_every=1000,
+            bf16=False,
+            model=ModelConfig(width=128, heads=4, dropout=0.0, value_width=128),
+        )
+    elif name == "tiny":
+        config = TrainConfig(
+            task=task,
+            context=4,
+            batch_size=8,
+            steps=6,
+            warmup_steps=2,
+            checkpoint_every=3,
+            log_every=1,
+            bf16=False,
+            model=ModelConfig(
+                width=32, encoder_layers=1, decoder_layers=1, heads=2, dropout=0.1, value_width=32
+            ),
+        )
+    else:
+        raise ValueError(f"unknown preset '{name}' (paper, cpu, tiny)")
+    model_overrides = overrides.pop("model", None)
+    config = dataclasses.replace(config, **overrides)
+    if model_overrides:
+        config.model = dataclasses.replace(config.model, **model_overrides)
+    return config
+
+
+PRESETS = ("paper", "cpu", "tiny")

@@ -1,0 +1,182 @@
+"""Doctor = the masked trajectory model + the value head, and the losses of Eq. 6.
+
+:class:`Doctor` holds both networks; :func:`joint_loss` is the training objective
+``L(θ, φ) = L_recon(θ) + L_TD(φ)`` on one batch of windows. Normalisation
+statistics (:class:`Normalization`) come from the training data only and travel
+with the checkpoint.
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass
+from typing import Any
+
+import numpy as np
+import torch
+from torch import Tensor, nn
+
+from doctor_rl.config import ModelConfig, TrainConfig, ValueDesign
+from doctor_rl.model import STATE, MaskedTrajectoryModel, inference_view
+from doctor_rl.value import ValueHead, td_loss
+
+
+@dataclass(frozen=True)
+class Normalization:
+    """z-scoring of states and a common scale for returns, rewards and values."""
+
+    state_mean: list[float]
+    state_std: list[float]
+    return_scale: float  # returns, rewards and q are divided by this
+    dataset_return_min: float  # episode returns (discounted as the tokens) of the data
+    dataset_return_max: float
+    dataset_return_median: float
+
+    @classmethod
+    def from_dataset(cls, dataset: Any, discount: float, std_floor: float) -> Normalization:
+        returns = dataset.episode_returns(discount)
+        scale = float(max(np.abs(returns).max(), 1e-6))
+        return cls(
+            state_mean=[float(v) for v in dataset.observations.mean(axis=0)],
+            state_std=[float(v) for v in np.maximum(dataset.observations.std(axis=0), std_floor)],
+            return_scale=scale,
+            dataset_return_min=float(returns.min()),
+            dataset_return_max=float(returns.max()),
+            dataset_return_median=float(np.median(returns)),
+        )
+
+    def to_dict(self) -> dict[str, Any]:
+        return asdict(self)
+
+    def states(self, states: Tensor) -> Tensor:
+        mean = torch.tensor(self.state_mean, dtype=states.dtype, device=states.device)
+        std = torch.tensor(self.state_std, dtype=states.dtype, device=states.device)
+        return (states - mean) / std
+
+
+class Doctor(nn.Module):
+    def __init__(
+        self, obs_dim: int, act_dim: int, context: int, model: ModelConfig, design: ValueDesign
+    ):
+        super().__init__()
+        self.transformer = MaskedTrajectoryModel(obs_dim, act_dim, context, model)
+        self.value_head = ValueHead(design, model.width, act_dim, model.value_width)
+
+    @property
+    def design(self) -> ValueDesign:
+        return self.value_head.design
+
+    def value_inputs(
+        self,
+        recon: dict[str, Tensor] | None,
+        states: Tensor,
+        actions: Tensor,
+        timesteps: Tensor,
+    ) -> Tensor:
+        """The latents q is computed from: the value pass, or (``paper``) the
+        reconstruction pass's state-token latents."""
+        if self.design == "paper":
+            assert recon is not None
+            return recon["latents"][:, :, 1]
+        return self.transformer.value_latents(states, actions, timesteps)
+
+    def candidate_values(
+        self,
+        returns: Tensor,
+        states: Tensor,
+        actions: Tensor,
+        timesteps: Tensor,
+        position: int,
+        candidate_actions: Tensor,
+        recon_latents: Tensor | None = None,
+    ) -> Tensor:
+        """q of each candidate action at window position ``position`` (the double check).
+
+        ``returns``: (E·N, K), one row per candidate; ``states``, ``actions``,
+        ``timesteps``: the E shared histories; ``candidate_actions``: (E·N, act_dim).
+        With the ``causal`` (and ``iql``) design the return tokens are not used at all
+        and one value pass per history serves its N candidates.
+        """
+        repeats = returns.shape[0] // states.shape[0]
+        if self.design == "paper":
+            if recon_latents is None:
+                visible = torch.from_numpy(inference_view(self.transformer.context, position))
+                recon_latents = self.transformer(
+                    returns,
+                    states.repeat_interleave(repeats, 0),
+                    actions.repeat_interleave(repeats, 0),
+                    timesteps.repeat_interleave(repeats, 0),
+                    visible,
+                )["latents"]
+            latent = recon_latents[:, position, STATE]
+        else:
+            history = self.transformer.value_latents(states, actions, timesteps)[:, position]
+            latent = history.repeat_interleave(repeats, 0)
+        return self.value_head.q(latent, candidate_actions)
+
+
+def _masked_mse(prediction: Tensor, target: Tensor, weight: Tensor) -> Tensor:
+    error = (prediction.float() - target).square()
+    if error.dim() == 3:
+        error = error.mean(-1)
+    return (error * weight).sum() / weight.sum().clamp(min=1)
+
+
+def joint_loss(
+    doctor: Doctor,
+    target: Doctor,
+    batch: dict[str, Tensor],
+    visible: Tensor,
+    config: TrainConfig,
+    expectile: float,
+) -> dict[str, Tensor]:
+    """Eq. 6 on one batch: reconstruction of the masked tokens (Eq. 4, MSE on normalised
+    tokens, equal weight per modality) plus the TD loss (Eq. 5)."""
+    returns, states = batch["returns_to_go"], batch["states"]
+    actions, timesteps, mask = batch["actions"], batch["timesteps"], batch["mask"]
+    recon = doctor.transformer(returns, states, actions, timesteps, visible)
+    context = states.shape[1]
+    masked = torch.ones(3 * context, dtype=torch.bool, device=states.device)
+    masked[visible] = False
+    masked = masked.view(context, 3)
+    valid = mask.float()
+    losses = {
+        "recon_return": _masked_mse(recon["returns"], returns, valid * masked[:, 0]),
+        "recon_state": _masked_mse(recon["states"], states, valid * masked[:, 1]),
+        "recon_action": _masked_mse(recon["actions"], actions, valid * masked[:, 2]),
+    }
+    latents = doctor.value_inputs(recon, states, actions, timesteps)
+    with torch.no_grad():
+        target_recon = (
+            target.transformer(returns, states, actions, timesteps, visible)
+            if doctor.design == "paper"
+            else None
+        )
+        target_latents = target.value_inputs(target_recon, states, actions, timesteps)
+    td = td_loss(
+        doctor.value_head,
+        target.value_head,
+        latents,
+        target_latents,
+        actions,
+        batch["rewards"],
+        mask,
+        batch["terminations"],
+        config.discount,
+        expectile,
+    )
+    losses["td"] = td["td"]
+    losses["q_mean"] = td["q_mean"].detach()
+    losses["loss"] = (
+        losses["recon_return"]
+        + losses["recon_state"]
+        + losses["recon_action"]
+        + config.td_weight * losses["td"]
+    )
+    return losses
+
+
+@torch.no_grad()
+def ema_update(target: nn.Module, online: nn.Module, rate: float) -> None:
+    """Polyak averaging ``θ̄ ← (1 − rate) θ̄ + rate θ``."""
+    for t, o in zip(target.parameters(), online.parameters(), strict=True):
+        t.lerp_(o, rate)

@@ -1,0 +1,190 @@
+"""The double check at inference (paper 3.3, Eq. 7–8, Algorithm 1; METHOD.md §5).
+
+At every step, for each environment: sample N returns uniformly in
+``[R_t − δ, R_t + δ]`` (Eq. 7), build N windows that differ only in the current
+return token, get N candidate actions from one reconstruction pass and their q
+from the value head, execute ``argmin_i |q_i − R_t|`` (Eq. 8, ``alignment``) or
+``argmax_i q_i`` (``max``, what the released code runs), then update the target
+``R_{t+1} = (R_t − r_t) / γ``.
+
+All candidates of all environments go through the model as one batch. The
+current step sits at window position ``p = min(t, K − 1)``; early in an episode
+the window simply holds fewer steps (positions after ``p`` are masked), exactly
+the inference view the model is trained on.
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass
+from typing import Any
+
+import numpy as np
+import torch
+
+from doctor_rl.config import SelectionMode
+from doctor_rl.doctor import Doctor, Normalization
+from doctor_rl.model import inference_view
+
+
+@dataclass(frozen=True)
+class DoubleCheckConfig:
+    num_candidates: int = 300  # N (paper: 300); 1 turns the double check off (MTM's evaluation)
+    return_window: float | None = None  # δ in return units; None: fraction × dataset max
+    return_window_fraction: float = 0.05  # paper: δ = 5% of the dataset's max return
+    mode: SelectionMode = "alignment"  # argmin |q − R| (paper) or argmax q (released code)
+    bf16: bool = False  # bf16 autocast for the forward passes
+
+    def delta(self, normalization: Normalization) -> float:
+        if self.return_window is not None:
+            return self.return_window
+        return self.return_window_fraction * abs(normalization.dataset_return_max)
+
+    def to_dict(self) -> dict[str, Any]:
+        return asdict(self)
+
+
+class BatchedDoctorPolicy:
+    """The double-check policy for E environments stepped in lockstep."""
+
+    def __init__(
+        self,
+        doctor: Doctor,
+        normalization: Normalization,
+        discount: float,
+        target_returns: np.ndarray,
+        config: DoubleCheckConfig,
+        seed: int = 0,
+    ):
+        self.doctor = doctor.eval()
+        self.norm = normalization
+        self.discount = discount
+        self.config = config
+        self.context = doctor.transformer.context
+        self.rng = np.random.default_rng(seed)
+        self.num_envs = int(np.asarray(target_returns).shape[0])
+        self.initial_targets = np.asarray(target_returns, dtype=np.float64).copy()
+        self.reset()
+
+    def reset(self) -> None:
+        self.t = 0
+        self.states: list[np.ndarray] = []
+        self.actions: list[np.ndarray] = []
+        self.targets: list[np.ndarray] = [self.initial_targets.copy()]
+        self.last_q = np.zeros(self.num_envs)
+        self.last_candidates: dict[str, np.ndarray] = {}
+
+    @property
+    def current_targets(self) -> np.ndarray:
+        return self.targets[-1]
+
+    def _window(self) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor, int]:
+        k, e = self.context, self.num_envs
+        p = min(self.t, k - 1)
+        first = self.t - p
+        states = np.zeros((e, k, self.doctor.transformer.obs_dim), dtype=np.float32)
+        actions = np.zeros((e, k, self.doctor.transformer.act_dim), dtype=np.float32)
+        returns = np.zeros((e, k), dtype=np.float32)
+        # The histories keep only the last K entries: index them from the end.
+        states[:, : p + 1] = np.stack(self.states[-(p + 1) :], axis=1)
+        if p:
+            actions[:, :p] = np.stack(self.actions[-p:], axis=1)
+        returns[:, : p + 1] = np.stack(self.targets[-(p + 1) :], axis=1) / self.norm.return_scale
+        timesteps = np.zeros((e, k), dtype=np.int64)
+        timesteps[:, : p + 1] = np.arange(first, self.t + 1)
+        valid = torch.zeros(e, k, 1)
+        valid[:, : p + 1] = 1.0
+        normed = self.norm.states(torch.from_numpy(states)) * valid
+        return (
+            torch.from_numpy(returns),
+            normed,
+            torch.from_numpy(actions),
+            torch.from_numpy(timesteps),
+            p,
+        )
+
+    @torch.no_grad()
+    def act(self, observations: np.ndarray) -> np.ndarray:
+        """Actions (E, act_dim) for the current observations (E, obs_dim)."""
+        self.states.append(np.asarray(observations, dtype=np.float32).reshape(self.num_envs, -1))
+        returns, states, actions, timesteps, p = self._window()
+        e, n, k = self.num_envs, self.config.num_candidates, self.context
+        target = self.current_targets
+        if n == 1:
+            candidates = target[:, None]
+        else:
+            delta = self.config.delta(self.norm)
+            candidates = target[:, None] + self.rng.uniform(-delta, delta, size=(e, n))
+        visible = torch.from_numpy(inference_view(k, p))
+
+        def repeat(x: torch.Tensor) -> torch.Tensor:
+            return x.repeat_interleave(n, dim=0)
+
+        candidate_returns = repeat(returns)
+        candidate_returns[:, p] = torch.from_numpy(
+            candidates.reshape(-1) / self.norm.return_scale
+        ).float()
+        with torch.autocast("cpu", dtype=torch.bfloat16, enabled=self.config.bf16):
+            model = self.doctor.transformer
+            recon = model(
+                candidate_returns, repeat(states), repeat(actions), repeat(timesteps), visible
+            )
+            candidate_actions = recon["actions"][:, p].float()  # (E·N, act_dim)
+            q_normed = self.doctor.candidate_values(
+                candidate_returns,
+                states,
+                actions,
+                timesteps,
+                p,
+                candidate_actions,
+                recon_latents=recon["latents"],
+            ).float()
+        q = q_normed.view(e, n).numpy().astype(np.float64) * self.norm.return_scale
+        if self.config.mode == "alignment":
+            chosen = np.abs(q - target[:, None]).argmin(axis=1)
+        else:
+            chosen = q.argmax(axis=1)
+        picked: np.ndarray = candidate_actions.view(e, n, -1)[np.arange(e), chosen].numpy()
+        self.last_q = q[np.arange(e), chosen]
+        self.last_candidates = {"returns": candidates, "q": q, "chosen": chosen}
+        self.actions.append(picked.astype(np.float32))
+        return picked
+
+    def observe(self, rewards: np.ndarray) -> None:
+        """The rewards of the step just taken: advance the target returns."""
+        self.targets.append(
+            (self.current_targets - np.asarray(rewards, dtype=np.float64)) / self.discount
+        )
+        self.t += 1
+        keep = self.context  # only the last K steps are ever looked at
+        if len(self.states) > keep:
+            self.states, self.actions, self.targets = (
+                self.states[-keep:],
+                self.actions[-keep:],
+                self.targets[-keep - 1 :],
+            )
+
+
+class DoctorPolicy:
+    """One environment: ``policy.act(obs)`` → action, ``policy.observe(reward)`` after
+    the step (the skill dial: the target return is set when the policy is made)."""
+
+    def __init__(self, batched: BatchedDoctorPolicy):
+        self._batched = batched
+
+    def reset(self) -> None:
+        self._batched.reset()
+
+    def act(self, observation: np.ndarray) -> np.ndarray:
+        action: np.ndarray = self._batched.act(np.asarray(observation)[None])[0]
+        return action
+
+    def observe(self, reward: float) -> None:
+        self._batched.observe(np.array([reward]))
+
+    @property
+    def target_return(self) -> float:
+        return float(self._batched.current_targets[0])
+
+    @property
+    def last_value(self) -> float:
+        return float(self._batched.last_q[0])

@@ -1,0 +1,130 @@
+"""Evaluation: several seeded episodes in parallel, one batched forward pass per step.
+
+The episodes run in lockstep in a list of environments (each seeded
+``seed + i``), so the double check of all of them is one model call; an episode
+that ends early is kept out of the statistics from then on. The result records
+task, dataset hash, checkpoint, config, seed, code version and every episode's
+return.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from doctor_rl.agent import Agent
+from doctor_rl.checkpoint import write_json
+from doctor_rl.double_check import DoubleCheckConfig
+from doctor_rl.envs import make_env
+from doctor_rl.provenance import code_version
+from doctor_rl.tasks import LOCAL_LABEL
+
+
+@dataclass
+class EvalResult:
+    target_return: float
+    returns: np.ndarray
+    discounted_returns: np.ndarray
+    lengths: np.ndarray
+    normalized: np.ndarray
+    payload: dict[str, Any]
+
+    @property
+    def mean(self) -> float:
+        return float(self.returns.mean())
+
+    @property
+    def std(self) -> float:
+        return float(self.returns.std())
+
+    def save(self, path: Path) -> Path:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        write_json(path, self.payload)
+        return path
+
+
+def evaluate(
+    agent: Agent,
+    target_return: float,
+    episodes: int = 10,
+    seed: int = 0,
+    double_check: DoubleCheckConfig | None = None,
+    progress: bool = False,
+) -> EvalResult:
+    task = agent.task
+    config = double_check or DoubleCheckConfig()
+    envs = [make_env(task) for _ in range(episodes)]
+    observations = np.stack([env.reset(seed=seed + i)[0] for i, env in enumerate(envs)])
+    for i, env in enumerate(envs):
+        env.action_space.seed(seed + i)
+    policy = agent.batched_policy(np.full(episodes, target_return), config, seed)
+    returns = np.zeros(episodes)
+    discounted = np.zeros(episodes)  # Σ γ^t r_t: the units of the target return token
+    lengths = np.zeros(episodes, dtype=np.int64)
+    discount = agent.config.discount
+    active = np.ones(episodes, dtype=bool)
+    started = time.perf_counter()
+    bar = None
+    if progress:
+        from tqdm.auto import tqdm
+
+        bar = tqdm(total=task.max_episode_steps, desc=f"eval R={target_return:g}", unit="step")
+    while active.any():
+        actions = policy.act(observations)
+        rewards = np.zeros(episodes)
+        for k in np.flatnonzero(active):
+            obs, reward, terminated, truncated, _ = envs[k].step(actions[k])
+            observations[k] = obs
+            rewards[k] = float(reward)
+            returns[k] += float(reward)
+            discounted[k] += discount ** int(lengths[k]) * float(reward)
+            lengths[k] += 1
+            if terminated or truncated:
+                active[k] = False
+        policy.observe(rewards)
+        if bar is not None:
+            bar.update(1)
+    if bar is not None:
+        bar.close()
+    for env in envs:
+        env.close()
+    wall = time.perf_counter() - started
+    reference = task.reference()
+    normalized = reference.normalize(returns)
+    payload = {
+        "task": task.name,
+        "target_return": target_return,
+        "episodes": episodes,
+        "seed": seed,
+        "returns": returns.tolist(),
+        "discounted_returns": discounted.tolist(),
+        "discount": discount,
+        "lengths": lengths.tolist(),
+        "return_mean": float(returns.mean()),
+        "return_std": float(returns.std()),
+        "discounted_return_mean": float(discounted.mean()),
+        "discounted_return_std": float(discounted.std()),
+        "normalized_mean": float(normalized.mean()),
+        "normalized_std": float(normalized.std()),
+        "reference": {
+            "kind": task.default_reference,
+            "min": reference.min_score,
+            "max": reference.max_score,
+            "source": reference.source,
+        },
+        "label": agent.dataset_record.get("label") or "",
+        "double_check": config.to_dict(),
+        "dataset": {k: agent.dataset_record.get(k) for k in ("spec", "source", "content_hash")},
+        "checkpoint": str(agent.checkpoint),
+        "config": agent.config.to_dict(),
+        "code_version": code_version(),
+        "wall_s": round(wall, 2),
+        "env_steps_per_s": round(float(lengths.sum()) / max(wall, 1e-9), 1),
+    }
+    if payload["label"] == LOCAL_LABEL:
+        payload["note"] = "scores on locally built data: comparable inside doctor-rl only"
+    return EvalResult(target_return, returns, discounted, lengths, normalized, payload)

@@ -1,0 +1,1 @@
+"""Experiments compose the rest: data → training → evaluation → results and plots."""

@@ -1,0 +1,279 @@
+"""Offline training of Doctor (paper Eq. 6, D.1–D.2).
+
+``Trainer(config, run_dir).train()`` samples windows, masks them, minimises the
+joint loss with AdamW (transformer) and Adam (value head), keeps the EMA target,
+logs to ``metrics.csv`` (and TensorBoard if asked), checkpoints every
+``checkpoint_every`` steps and at the end, and resumes bit-identically on CPU.
+"""
+
+from __future__ import annotations
+
+import copy
+import csv
+import math
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+from doctor_rl.checkpoint import latest_checkpoint, load_checkpoint, save_checkpoint, write_json
+from doctor_rl.config import TrainConfig
+from doctor_rl.data.dataset import EpisodeDataset
+from doctor_rl.data.sampler import WindowSampler
+from doctor_rl.doctor import Doctor, Normalization, ema_update, joint_loss
+from doctor_rl.model import sample_training_mask
+from doctor_rl.provenance import code_version, package_versions
+
+METRICS = ("loss", "recon_return", "recon_state", "recon_action", "td", "q_mean")
+
+
+def learning_rate(config: TrainConfig, step: int) -> float:
+    """Linear warmup to ``lr``, then cosine decay to ``lr_floor · lr`` at the last step."""
+    if step < config.warmup_steps:
+        return config.lr * (step + 1) / config.warmup_steps
+    span = max(config.steps - config.warmup_steps, 1)
+    progress = min((step - config.warmup_steps) / span, 1.0)
+    floor = config.lr_floor
+    return config.lr * (floor + (1 - floor) * 0.5 * (1 + math.cos(math.pi * progress)))
+
+
+def batch_to_tensors(batch: dict[str, np.ndarray], norm: Normalization) -> dict[str, torch.Tensor]:
+    mask = torch.from_numpy(batch["mask"])
+    states = norm.states(torch.from_numpy(batch["observations"])) * mask.unsqueeze(-1)
+    return {
+        "states": states,
+        "actions": torch.from_numpy(batch["actions"]),
+        "returns_to_go": torch.from_numpy(batch["returns_to_go"]) / norm.return_scale,
+        "rewards": torch.from_numpy(batch["rewards"]) / norm.return_scale,
+        "terminations": torch.from_numpy(batch["terminations"]),
+        "timesteps": torch.from_numpy(batch["timesteps"]),
+        "mask": mask,
+    }
+
+
+class Trainer:
+    def __init__(
+        self,
+        config: TrainConfig,
+        run_dir: Path | str,
+        dataset: EpisodeDataset | None = None,
+        progress: bool = True,
+    ):
+        self.config = config
+        self.run_dir = Path(run_dir)
+        self.progress = progress
+        if config.threads is not None:
+            torch.set_num_threads(config.threads)
+        if dataset is None:
+            from doctor_rl.data.loaders import load
+
+            dataset = load(config.dataset or config.task, task=config.task)
+        self.dataset = dataset
+        self.context = config.resolved_context()
+        self.expectile = config.resolved_expectile()
+        self.normalization = Normalization.from_dataset(
+            dataset, config.discount, config.state_std_floor
+        )
+        torch.manual_seed(config.seed)
+        self.sampler = WindowSampler(
+            dataset, self.context, seed=config.seed, return_discount=config.discount
+        )
+        self.mask_rng = np.random.default_rng([config.seed, 1])
+        self.doctor = Doctor(
+            dataset.obs_dim, dataset.act_dim, self.context, config.model, config.value_design
+        )
+        self.target = copy.deepcopy(self.doctor).requires_grad_(False)
+        self.optimizers = {
+            "transformer": torch.optim.AdamW(
+                self.doctor.transformer.parameters(),
+                lr=config.lr,
+                betas=config.betas,
+                weight_decay=config.weight_decay,
+            ),
+            "value_head": torch.optim.Adam(
+                self.doctor.value_head.parameters(),
+                lr=config.value_lr,
+                weight_decay=config.value_weight_decay,
+            ),
+        }
+        self.step = 0
+
+    # ------------------------------------------------------------------ run folder
+    def _dataset_record(self) -> dict[str, Any]:
+        return {
+            "spec": self.config.dataset or self.config.task,
+            "source": self.dataset.source,
+            "content_hash": self.dataset.content_hash(),
+            "return_stats": self.dataset.return_stats(),
+            "label": self.dataset.metadata.get("doctor_rl", {}).get("label"),
+        }
+
+    def _prepare_run_dir(self, resume: bool) -> None:
+        existing = latest_checkpoint(self.run_dir)
+        if existing is not None and not resume:
+            raise FileExistsError(
+                f"{self.run_dir} already holds a run (checkpoint {existing.name}); "
+                "pass --resume to continue it or choose another --out"
+            )
+        self.run_dir.mkdir(parents=True, exist_ok=True)
+        dataset_record = self._dataset_record()
+        if existing is not None:
+            saved = TrainConfig.load(self.run_dir / "config.json")
+            if {**saved.to_dict(), "steps": 0} != {**self.config.to_dict(), "steps": 0}:
+                raise ValueError(
+                    f"{self.run_dir}/config.json differs from this run's config; resume with the "
+                    "same config (only --steps may change)"
+                )
+            recorded = (self.run_dir / "dataset.json").read_text()
+            if dataset_record["content_hash"] not in recorded:
+                raise ValueError(
+                    f"{self.run_dir} was trained on another dataset (content hash differs)"
+                )
+            state = load_checkpoint(existing, self.doctor, self.target, self.optimizers)
+            self.step = int(state["step"])
+            self.sampler.load_state_dict(state["sampler_rng"])
+            self.mask_rng.bit_generator.state = state["mask_rng"]
+            self._truncate_metrics(self.step)
+        self.config.save(self.run_dir / "config.json")
+        write_json(self.run_dir / "normalization.json", self.normalization.to_dict())
+        write_json(
+            self.run_dir / "dataset.json",
+            {
+                **dataset_record,
+                "code_version": code_version(),
+                "package_versions": package_versions(),
+            },
+        )
+
+    def _truncate_metrics(self, step: int) -> None:
+        """Drop CSV rows logged after the checkpoint we resume from."""
+        path = self.run_dir / "metrics.csv"
+        if not path.exists():
+            return
+        with path.open() as f:
+            rows = list(csv.DictReader(f))
+        fields = list(rows[0]) if rows else []
+        kept = [row for row in rows if int(row["step"]) <= step]
+        with path.open("w", newline="") as f:
+            writer = csv.DictWriter(f, fieldnames=fields)
+            if fields:
+                writer.writeheader()
+                writer.writerows(kept)
+
+    def save(self) -> Path:
+        return save_checkpoint(
+            self.run_dir,
+            self.step,
+            self.doctor,
+            self.target,
+            self.optimizers,
+            {
+                "sampler_rng": self.sampler.state_dict(),
+                "mask_rng": dict(self.mask_rng.bit_generator.state),
+            },
+        )
+
+    # ------------------------------------------------------------------ one step
+    def train_step(self) -> dict[str, float]:
+        config = self.config
+        lr = learning_rate(config, self.step)
+        for group in self.optimizers["transformer"].param_groups:
+            group["lr"] = lr
+        batch = batch_to_tensors(self.sampler.sample(config.batch_size), self.normalization)
+        visible = torch.from_numpy(
+            sample_training_mask(
+                self.mask_rng, self.context, config.mask_ratios, config.inference_mask_prob
+            )
+        )
+        self.doctor.train()
+        with torch.autocast("cpu", dtype=torch.bfloat16, enabled=config.bf16):
+            losses = joint_loss(self.doctor, self.target, batch, visible, config, self.expectile)
+        for optimizer in self.optimizers.values():
+            optimizer.zero_grad(set_to_none=True)
+        losses["loss"].backward()  # type: ignore[no-untyped-call]
+        torch.nn.utils.clip_grad_norm_(self.doctor.parameters(), config.grad_clip)
+        for optimizer in self.optimizers.values():
+            optimizer.step()
+        ema_update(self.target, self.doctor, config.target_ema)
+        self.step += 1
+        return {key: float(value.detach()) for key, value in losses.items()} | {"lr": lr}
+
+    # ------------------------------------------------------------------ loop
+    def train(self, resume: bool = False, until: int | None = None) -> dict[str, Any]:
+        """Train to ``config.steps`` (or stop early at step ``until``, checkpointed)."""
+        self._prepare_run_dir(resume)
+        config = self.config
+        stop = config.steps if until is None else min(until, config.steps)
+        metrics_path = self.run_dir / "metrics.csv"
+        new_file = not metrics_path.exists() or metrics_path.stat().st_size == 0
+        writer_file = metrics_path.open("a", newline="")
+        writer = csv.DictWriter(
+            writer_file, fieldnames=["step", *METRICS, "lr", "steps_per_s", "wall_s"]
+        )
+        if new_file:
+            writer.writeheader()
+        board = self._tensorboard()
+        bar = self._progress_bar()
+        started = time.perf_counter()
+        window_start, window_steps = started, 0
+        last: dict[str, float] = {}
+        try:
+            while self.step < stop:
+                last = self.train_step()
+                window_steps += 1
+                if self.step % config.log_every == 0 or self.step == stop:
+                    now = time.perf_counter()
+                    rate = window_steps / max(now - window_start, 1e-9)
+                    window_start, window_steps = now, 0
+                    row = {"step": self.step, **{k: round(last[k], 6) for k in METRICS}}
+                    row |= {
+                        "lr": last["lr"],
+                        "steps_per_s": round(rate, 3),
+                        "wall_s": round(now - started, 2),
+                    }
+                    writer.writerow(row)
+                    writer_file.flush()
+                    if board is not None:
+                        for key in METRICS:
+                            board.add_scalar(f"train/{key}", last[key], self.step)
+                    if bar is not None:
+                        bar.set_postfix(
+                            loss=f"{last['loss']:.4f}", td=f"{last['td']:.4f}", sps=f"{rate:.1f}"
+                        )
+                if bar is not None:
+                    bar.update(1)
+                if self.step % config.checkpoint_every == 0 and self.step < stop:
+                    self.save()
+            folder = self.save()
+        finally:
+            writer_file.close()
+            if bar is not None:
+                bar.close()
+            if board is not None:
+                board.close()
+        summary = {
+            "steps": self.step,
+            "wall_s": round(time.perf_counter() - started, 2),
+            "checkpoint": str(folder.relative_to(self.run_dir)),
+            "final": last,
+        }
+        write_json(self.run_dir / "train_summary.json", summary)
+        return summary
+
+    def _progress_bar(self) -> Any:
+        if not self.progress:
+            return None
+        from tqdm.auto import tqdm
+
+        return tqdm(total=self.config.steps, initial=self.step, desc="train", unit="step")
+
+    def _tensorboard(self) -> Any:
+        if not self.config.tensorboard:
+            return None
+        try:
+            from torch.utils.tensorboard import SummaryWriter
+        except ImportError as exc:
+            raise ImportError("TensorBoard logs need `pip install doctor-rl[tensorboard]`") from exc
+        return SummaryWriter(str(self.run_dir / "tensorboard"))

@@ -1,0 +1,122 @@
+"""The value head and its TD loss (paper 3.2, Eq. 5; METHOD.md §4).
+
+Three designs, chosen by ``TrainConfig.value_design``:
+
+- ``causal`` (default): ``Q(z_t, a_t)`` on the latent of the model's *value pass*
+  (:meth:`MaskedTrajectoryModel.value_latents`: no return tokens, causal
+  attention), with the action given explicitly. It meets both requirements of
+  METHOD.md §4: q never sees a return token (so it cannot echo the requested R),
+  and q at step t never sees the future of t (there is none at inference). Each
+  candidate action gets its own q from one shared history latent.
+- ``paper``: the literal reading, ``Q(τ^z_t, a_t)`` on the reconstruction pass's
+  decoder latent of the state token, which has attended to the return tokens (and,
+  in training, to the future). Kept for ablation; it violates both requirements.
+- ``iql``: like the released code, IQL-style twin Q and a V head on *detached*
+  value-pass latents (no TD gradient reaches the transformer): V by expectile
+  regression on ``min(Q̄)``, Q by MSE on ``r + γ V(next)``.
+
+Eq. 5 is applied between consecutive valid steps of a window, bootstrapping from
+an EMA target copy of model and head; a terminal step's target is its reward; the
+last valid step of a window (its successor is outside) has no target.
+"""
+
+from __future__ import annotations
+
+import torch
+from torch import Tensor, nn
+
+from doctor_rl.config import ValueDesign
+
+
+def expectile_loss(diff: Tensor, expectile: float) -> Tensor:
+    """``L_2^ν(u) = |ν − 1(u < 0)| u²`` (paper Eq. 5), elementwise."""
+    weight = torch.where(diff < 0, 1.0 - expectile, expectile)
+    return weight * diff.square()
+
+
+class _QNetwork(nn.Module):
+    """One hidden ReLU layer (paper D.2) on ``[latent ‖ action]``."""
+
+    def __init__(self, width: int, act_dim: int, hidden: int):
+        super().__init__()
+        self.net = nn.Sequential(
+            nn.Linear(width + act_dim, hidden), nn.ReLU(), nn.Linear(hidden, 1)
+        )
+
+    def forward(self, latent: Tensor, action: Tensor) -> Tensor:
+        return self.net(torch.cat([latent, action], dim=-1)).squeeze(-1)  # type: ignore[no-any-return]
+
+
+class ValueHead(nn.Module):
+    def __init__(self, design: ValueDesign, width: int, act_dim: int, hidden: int):
+        super().__init__()
+        self.design = design
+        self.q1 = _QNetwork(width, act_dim, hidden)
+        self.q2 = _QNetwork(width, act_dim, hidden) if design == "iql" else None
+        self.v = (
+            nn.Sequential(nn.Linear(width, hidden), nn.ReLU(), nn.Linear(hidden, 1))
+            if design == "iql"
+            else None
+        )
+
+    def q(self, latent: Tensor, action: Tensor) -> Tensor:
+        """The action value used by the double check (twin minimum for ``iql``)."""
+        if self.design == "iql":
+            latent = latent.detach()
+            assert self.q2 is not None
+            return torch.minimum(self.q1(latent, action), self.q2(latent, action))
+        return self.q1(latent, action)  # type: ignore[no-any-return]
+
+    def state_value(self, latent: Tensor) -> Tensor:
+        assert self.v is not None
+        return self.v(latent.detach()).squeeze(-1)  # type: ignore[no-any-return]
+
+
+def td_pairs(mask: Tensor, terminations: Tensor) -> tuple[Tensor, Tensor]:
+    """Which steps get a TD target: (bootstrapped from t+1, terminal) masks, (B, K)."""
+    bootstrap = torch.zeros_like(mask)
+    bootstrap[:, :-1] = mask[:, :-1] & mask[:, 1:] & ~terminations[:, :-1]
+    terminal = mask & terminations
+    return bootstrap, terminal
+
+
+def td_loss(
+    head: ValueHead,
+    target_head: ValueHead,
+    latents: Tensor,
+    target_latents: Tensor,
+    actions: Tensor,
+    rewards: Tensor,
+    mask: Tensor,
+    terminations: Tensor,
+    discount: float,
+    expectile: float,
+) -> dict[str, Tensor]:
+    """Eq. 5 over a batch of windows; ``latents`` (B, K, width) from the online model,
+    ``target_latents`` from the EMA target (no gradient)."""
+    bootstrap, terminal = td_pairs(mask, terminations)
+    used = bootstrap | terminal
+    count = used.sum().clamp(min=1)
+    zero = torch.zeros((), device=latents.device)
+    with torch.no_grad():
+        if head.design == "iql":
+            next_value = target_head.state_value(target_latents)
+        else:
+            next_value = target_head.q(target_latents, actions)
+        successor = torch.zeros_like(rewards)
+        successor[:, :-1] = next_value[:, 1:].float()
+        target = rewards + discount * successor * bootstrap
+    if head.design == "iql":
+        assert head.q2 is not None
+        detached = latents.detach()
+        with torch.no_grad():
+            target_q = target_head.q(target_latents, actions).float()
+        v = head.state_value(latents).float()
+        v_loss = (expectile_loss(target_q - v, expectile) * used).sum() / count
+        q1 = head.q1(detached, actions).float()
+        q2 = head.q2(detached, actions).float()
+        q_loss = (((target - q1).square() + (target - q2).square()) * used).sum() / count
+        return {"td": v_loss + q_loss, "q_mean": (torch.minimum(q1, q2) * used).sum() / count}
+    q = head.q(latents, actions).float()
+    loss = (expectile_loss(target - q, expectile) * used).sum() / count
+    return {"td": loss if used.any() else zero, "q_mean": (q.detach() * used).sum() / count}

@@ -1,0 +1,157 @@
+"""The double check, the skill-dial policy, evaluation, and the train/eval/quickstart CLI."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+from typer.testing import CliRunner
+
+import doctor_rl
+from doctor_rl.agent import Agent
+from doctor_rl.cli import app
+from doctor_rl.config import preset
+from doctor_rl.data.dataset import EpisodeDataset
+from doctor_rl.double_check import DoubleCheckConfig
+from doctor_rl.envs import make_env
+from doctor_rl.evaluate import evaluate
+from doctor_rl.train import Trainer
+
+
+@pytest.fixture(scope="module")
+def agent(tiny_maze: EpisodeDataset, tmp_path_factory: pytest.TempPathFactory) -> Agent:
+    run = tmp_path_factory.mktemp("run")
+    Trainer(preset("tiny"), run, dataset=tiny_maze, progress=False).train()
+    loaded: Agent = doctor_rl.load(run)
+    return loaded
+
+
+@pytest.mark.parametrize("mode", ["alignment", "max"])
+def test_selection_rule(agent: Agent, mode: str) -> None:
+    target = 5.0
+    policy = agent.batched_policy(
+        np.full(3, target),
+        DoubleCheckConfig(num_candidates=16, mode=mode, return_window=2.0),
+        seed=1,
+    )
+    env = make_env(agent.task)
+    obs = np.stack([env.reset(seed=i)[0] for i in range(3)])
+    actions = policy.act(obs)
+    assert actions.shape == (3, 2) and np.abs(actions).max() <= 1
+    candidates = policy.last_candidates
+    assert candidates["returns"].shape == (3, 16)
+    assert np.all(np.abs(candidates["returns"] - target) <= 2.0)
+    q = candidates["q"]
+    expected = np.abs(q - target).argmin(1) if mode == "alignment" else q.argmax(1)
+    np.testing.assert_array_equal(candidates["chosen"], expected)
+    np.testing.assert_allclose(policy.last_q, q[np.arange(3), expected])
+
+
+def test_target_update_and_sliding_window(agent: Agent) -> None:
+    gamma = agent.config.discount
+    policy = agent.policy(target_return=10.0, num_candidates=4)
+    env = make_env(agent.task)
+    obs, _ = env.reset(seed=0)
+    target = 10.0
+    for _ in range(3 * agent.config.resolved_context()):  # well past the window length
+        action = policy.act(obs)
+        obs, reward, _, _, _ = env.step(action)
+        policy.observe(float(reward))
+        target = (target - float(reward)) / gamma
+        assert policy.target_return == pytest.approx(target)
+
+
+def test_single_candidate_uses_the_target_itself(agent: Agent) -> None:
+    policy = agent.batched_policy(np.array([7.0]), DoubleCheckConfig(num_candidates=1))
+    env = make_env(agent.task)
+    policy.act(env.reset(seed=0)[0][None])
+    np.testing.assert_array_equal(policy.last_candidates["returns"], [[7.0]])
+
+
+def test_target_score_maps_to_return(agent: Agent) -> None:
+    ref = agent.task.reference()
+    assert agent.target_from_score(100.0) == pytest.approx(ref.max_score)
+    with pytest.raises(ValueError):
+        agent.policy()
+
+
+def test_evaluate_records_everything(agent: Agent, tmp_path: Path) -> None:
+    result = evaluate(
+        agent, 3.0, episodes=2, seed=4, double_check=DoubleCheckConfig(num_candidates=3)
+    )
+    assert result.returns.shape == (2,) and (result.lengths == agent.task.max_episode_steps).all()
+    path = result.save(tmp_path / "eval.json")
+    payload = json.loads(path.read_text())
+    for key in (
+        "task",
+        "dataset",
+        "checkpoint",
+        "config",
+        "seed",
+        "code_version",
+        "returns",
+        "normalized_mean",
+        "reference",
+        "double_check",
+        "discounted_returns",
+    ):
+        assert key in payload, key
+    assert payload["dataset"]["content_hash"] == agent.dataset_record["content_hash"]
+    again = evaluate(
+        agent, 3.0, episodes=2, seed=4, double_check=DoubleCheckConfig(num_candidates=3)
+    )
+    np.testing.assert_array_equal(result.returns, again.returns)  # seeded
+
+
+def test_cli_train_and_eval(minari_root: Path, tmp_path: Path) -> None:
+    runner = CliRunner()
+    assert (
+        runner.invoke(
+            app, ["data", "build", "maze2d-umaze", "--steps", "2000", "--quiet"]
+        ).exit_code
+        == 0
+    )
+    run = tmp_path / "run"
+    trained = runner.invoke(
+        app, ["train", "--task", "maze2d-umaze", "--preset", "tiny", "--out", str(run), "--quiet"]
+    )
+    assert trained.exit_code == 0, trained.output
+    again = runner.invoke(app, ["train", "--preset", "tiny", "--out", str(run), "--quiet"])
+    assert again.exit_code == 2 and "--resume" in again.output
+    out = tmp_path / "eval.json"
+    evaluated = runner.invoke(
+        app,
+        [
+            "eval",
+            str(run),
+            "--target-return",
+            "4",
+            "--episodes",
+            "2",
+            "--num-candidates",
+            "3",
+            "--out",
+            str(out),
+            "--quiet",
+        ],
+    )
+    assert evaluated.exit_code == 0, evaluated.output
+    assert "achieved" in evaluated.output and json.loads(out.read_text())["episodes"] == 2
+    bad = runner.invoke(app, ["eval", str(tmp_path / "nothing"), "--target-return", "1"])
+    assert bad.exit_code == 2
+
+
+def test_quickstart_writes_table_and_plot(minari_root: Path, tmp_path: Path) -> None:
+    from doctor_rl.experiments.quickstart import format_table, run_quickstart
+
+    out = tmp_path / "qs"
+    summary = run_quickstart(
+        out, dataset_steps=2000, preset_name="tiny", episodes=2, num_candidates=2, progress=False
+    )
+    assert [row["target"] for row in summary["rows"]] == ["low", "median", "above max"]
+    assert summary["rows"][2]["target_return"] > summary["dataset_return_min_max_median"][1]
+    assert (out / "quickstart.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    assert "| above max |" in format_table(summary)
+    assert json.loads((out / "quickstart.json").read_text())["rows"] == summary["rows"]

@@ -1,0 +1,131 @@
+"""Training: losses fall, checkpoints are safetensors + JSON, resume is bit-identical."""
+
+from __future__ import annotations
+
+import itertools
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+from safetensors.torch import load_file
+
+from doctor_rl.config import TrainConfig, preset
+from doctor_rl.data.dataset import EpisodeDataset
+from doctor_rl.train import Trainer, learning_rate
+
+
+def _trainer(dataset: EpisodeDataset, run: Path, **overrides: object) -> Trainer:
+    return Trainer(preset("tiny", **overrides), run, dataset=dataset, progress=False)  # type: ignore[arg-type]
+
+
+def test_losses_fall(tiny_maze: EpisodeDataset, tmp_path: Path) -> None:
+    trainer = _trainer(
+        tiny_maze,
+        tmp_path / "run",
+        steps=150,
+        warmup_steps=5,
+        lr=1e-3,
+        batch_size=16,
+        inference_mask_prob=1.0,
+    )
+    losses = [trainer.train_step() for _ in range(150)]
+    def mean(key: str, part: list[dict[str, float]]) -> float:
+        return float(np.mean([x[key] for x in part]))
+
+    assert mean("recon_action", losses[-10:]) < 0.85 * mean("recon_action", losses[:10])
+    assert mean("td", losses[-10:]) < mean("td", losses[:10])
+    assert all(np.isfinite(x["td"]) and np.isfinite(x["loss"]) for x in losses)
+
+
+@pytest.mark.parametrize("design", ["causal", "paper", "iql"])
+def test_every_value_design_trains(tiny_maze: EpisodeDataset, tmp_path: Path, design: str) -> None:
+    trainer = _trainer(tiny_maze, tmp_path / design, value_design=design)
+    before = [p.detach().clone() for p in trainer.doctor.value_head.parameters()]
+    summary = trainer.train()
+    assert summary["steps"] == 6 and np.isfinite(summary["final"]["td"])
+    after = list(trainer.doctor.value_head.parameters())
+    assert any(not torch.equal(a, b) for a, b in zip(before, after, strict=True))
+
+
+def test_resume_gives_identical_weights(tiny_maze: EpisodeDataset, tmp_path: Path) -> None:
+    straight = _trainer(tiny_maze, tmp_path / "straight")
+    straight.train()
+    interrupted = _trainer(tiny_maze, tmp_path / "resumed")
+    interrupted.train(until=3)
+    assert interrupted.step == 3
+    resumed = _trainer(tiny_maze, tmp_path / "resumed")
+    resumed.train(resume=True)
+    a = load_file(str(tmp_path / "straight/checkpoints/step_00000006/weights.safetensors"))
+    b = load_file(str(tmp_path / "resumed/checkpoints/step_00000006/weights.safetensors"))
+    assert a.keys() == b.keys()
+    assert all(torch.equal(a[k], b[k]) for k in a)
+    oa = load_file(str(tmp_path / "straight/checkpoints/step_00000006/optimizer.safetensors"))
+    ob = load_file(str(tmp_path / "resumed/checkpoints/step_00000006/optimizer.safetensors"))
+    assert all(torch.equal(oa[k], ob[k]) for k in oa)
+    rows_a = (tmp_path / "straight/metrics.csv").read_text().splitlines()
+    rows_b = (tmp_path / "resumed/metrics.csv").read_text().splitlines()
+    assert [r.split(",")[:7] for r in rows_a] == [r.split(",")[:7] for r in rows_b]
+
+
+def test_run_folder_contents(tiny_maze: EpisodeDataset, tmp_path: Path) -> None:
+    run = tmp_path / "run"
+    _trainer(tiny_maze, run).train()
+    assert (run / "checkpoints" / "LATEST").read_text().strip() == "step_00000006"
+    assert sorted(p.name for p in (run / "checkpoints").iterdir()) == [
+        "LATEST",
+        "step_00000003",
+        "step_00000006",
+    ]
+    assert sorted(p.name for p in (run / "checkpoints" / "step_00000006").iterdir()) == [
+        "optimizer.safetensors",
+        "state.json",
+        "weights.safetensors",
+    ]
+    config = TrainConfig.load(run / "config.json")
+    assert config.to_dict() == preset("tiny").to_dict()
+    dataset = json.loads((run / "dataset.json").read_text())
+    assert dataset["content_hash"] == tiny_maze.content_hash()
+    norm = json.loads((run / "normalization.json").read_text())
+    assert len(norm["state_mean"]) == 4 and norm["return_scale"] > 0
+    assert not list(run.rglob("*.pt")) and not list(run.rglob("*.pkl"))
+
+
+def test_existing_run_needs_resume_and_same_config(
+    tiny_maze: EpisodeDataset, tmp_path: Path
+) -> None:
+    run = tmp_path / "run"
+    _trainer(tiny_maze, run).train()
+    with pytest.raises(FileExistsError, match="--resume"):
+        _trainer(tiny_maze, run).train()
+    with pytest.raises(ValueError, match="differs"):
+        _trainer(tiny_maze, run, batch_size=4).train(resume=True)
+
+
+def test_learning_rate_schedule() -> None:
+    config = preset("tiny", steps=100, warmup_steps=10)
+    rates = [learning_rate(config, s) for s in range(100)]
+    assert rates[0] == pytest.approx(config.lr / 10) and rates[9] == pytest.approx(config.lr)
+    assert all(a >= b for a, b in itertools.pairwise(rates[10:]))
+    assert rates[-1] == pytest.approx(config.lr * config.lr_floor, rel=0.05)
+
+
+def test_presets() -> None:
+    paper = preset("paper", task="hopper-medium")
+    assert (paper.model.width, paper.model.encoder_layers, paper.model.decoder_layers) == (
+        512,
+        2,
+        1,
+    )
+    assert (
+        paper.batch_size,
+        paper.steps,
+        paper.resolved_context(),
+        paper.resolved_expectile(),
+    ) == (1024, 140_000, 4, 0.7)
+    assert preset("paper", task="maze2d-umaze").resolved_context() == 10
+    assert preset("paper", task="pen-cloned").resolved_expectile() == 0.8
+    with pytest.raises(ValueError):
+        preset("huge")
+    assert TrainConfig.from_dict(paper.to_dict()) == paper
