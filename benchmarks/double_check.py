@@ -67,13 +67,17 @@ def main() -> None:
                 step = functools.partial(one_step, policy, rng, args.envs, obs_dim)
 
                 step()
+                latency = timed(step, repeats=args.repeats)
+                # PyTorch's fused inference kernel for transformer layers hides its matrix
+                # products from FLOP counting: count (not time) with it switched off.
+                torch.backends.mha.set_fastpath_enabled(False)
                 with MatmulShapes() as recorder:
                     step()
                 from torch.utils.flop_counter import FlopCounterMode
 
                 with FlopCounterMode(display=False) as counter:
                     step()
-                latency = timed(step, repeats=args.repeats)
+                torch.backends.mha.set_fastpath_enabled(True)
                 _, floor_s = bf16_floor_seconds(recorder.shapes)
                 row = {
                     "width": width,

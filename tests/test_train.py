@@ -31,6 +31,7 @@ def test_losses_fall(tiny_maze: EpisodeDataset, tmp_path: Path) -> None:
         inference_mask_prob=1.0,
     )
     losses = [trainer.train_step() for _ in range(150)]
+
     def mean(key: str, part: list[dict[str, float]]) -> float:
         return float(np.mean([x[key] for x in part]))
 

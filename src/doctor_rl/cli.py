@@ -308,7 +308,7 @@ def quickstart(
     preset_name: Annotated[str, typer.Option("--preset")] = "cpu",
     seed: Annotated[int, typer.Option()] = 0,
     episodes: Annotated[int, typer.Option()] = 10,
-    num_candidates: Annotated[int, typer.Option()] = 100,
+    num_candidates: Annotated[int, typer.Option()] = 64,
     quiet: Annotated[bool, typer.Option("--quiet")] = False,
 ) -> None:
     """Build a small Maze2D umaze dataset, train, evaluate at three targets, print and plot."""

@@ -30,6 +30,9 @@ class Normalization:
     dataset_return_min: float  # episode returns (discounted as the tokens) of the data
     dataset_return_max: float
     dataset_return_median: float
+    # Longest episode of the data, minus one: later timesteps were never trained, so
+    # inference clamps to it (an unseen timestep embedding would be noise).
+    max_timestep: int = 1000
 
     @classmethod
     def from_dataset(cls, dataset: Any, discount: float, std_floor: float) -> Normalization:
@@ -42,6 +45,7 @@ class Normalization:
             dataset_return_min=float(returns.min()),
             dataset_return_max=float(returns.max()),
             dataset_return_median=float(np.median(returns)),
+            max_timestep=int(dataset.episode_lengths.max()) - 1,
         )
 
     def to_dict(self) -> dict[str, Any]:

@@ -32,7 +32,7 @@ class DoubleCheckConfig:
     return_window: float | None = None  # δ in return units; None: fraction × dataset max
     return_window_fraction: float = 0.05  # paper: δ = 5% of the dataset's max return
     mode: SelectionMode = "alignment"  # argmin |q − R| (paper) or argmax q (released code)
-    bf16: bool = False  # bf16 autocast for the forward passes
+    bf16: bool = True  # bf16 autocast of the forward passes (2× faster at N ≥ 32 here)
 
     def delta(self, normalization: Normalization) -> float:
         if self.return_window is not None:
@@ -90,7 +90,7 @@ class BatchedDoctorPolicy:
             actions[:, :p] = np.stack(self.actions[-p:], axis=1)
         returns[:, : p + 1] = np.stack(self.targets[-(p + 1) :], axis=1) / self.norm.return_scale
         timesteps = np.zeros((e, k), dtype=np.int64)
-        timesteps[:, : p + 1] = np.arange(first, self.t + 1)
+        timesteps[:, : p + 1] = np.minimum(np.arange(first, self.t + 1), self.norm.max_timestep)
         valid = torch.zeros(e, k, 1)
         valid[:, : p + 1] = 1.0
         normed = self.norm.states(torch.from_numpy(states)) * valid

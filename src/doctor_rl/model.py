@@ -84,6 +84,8 @@ class MaskedTrajectoryModel(nn.Module):
         self.return_head = DecodingHead(width, 1)
         self.state_head = DecodingHead(width, obs_dim)
         self.action_head = DecodingHead(width, act_dim)
+        if self.timestep_embedding is not None:
+            nn.init.normal_(self.timestep_embedding.weight, std=0.02)
         for parameter in (
             self.modality_embedding,
             self.position_embedding,

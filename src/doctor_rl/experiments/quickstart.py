@@ -1,5 +1,7 @@
 """The README's main job: a small Maze2D umaze dataset, the ``cpu`` preset, and an
-evaluation at three target returns (low, the dataset's median, above its max).
+evaluation at three target returns: low (25th percentile) and the median of the
+returns of the episodes that reach the goal (most Maze2D episodes never pass it and
+return 0), and 1.5 × the dataset's max.
 
 Everything lands in the output folder: the run (checkpoints, metrics), one
 evaluation JSON per target, ``quickstart.json``, ``quickstart.md`` (the printed
@@ -28,11 +30,10 @@ def _dataset(steps: int, seed: int, progress: bool) -> Any:
     from doctor_rl.data.loaders import load_minari
 
     dataset_id = f"doctor-rl/{TASK}-quickstart-{steps // 1000}k-s{seed}-v0"
-    if minari_io.is_local(dataset_id):
-        return load_minari(dataset_id, task=TASK)
-    return build_dataset(
-        TASK, steps=steps, seed=seed, progress=progress, dataset_id=dataset_id
-    ).dataset
+    if not minari_io.is_local(dataset_id):
+        build_dataset(TASK, steps=steps, seed=seed, progress=progress, dataset_id=dataset_id)
+    # Read back what was written, so the run records the dataset's source and metadata.
+    return load_minari(dataset_id, task=TASK)
 
 
 def run_quickstart(
@@ -41,7 +42,7 @@ def run_quickstart(
     preset_name: str = "cpu",
     seed: int = 0,
     episodes: int = 10,
-    num_candidates: int = 100,
+    num_candidates: int = 64,
     progress: bool = True,
     **overrides: Any,
 ) -> dict[str, Any]:
@@ -61,10 +62,13 @@ def run_quickstart(
     train_s = time.perf_counter() - started
     agent = load(run_dir)
     norm = agent.normalization
+    # Most Maze2D episodes never pass the evaluation goal (return 0): take the low and
+    # median targets over the episodes that do, so that neither target is 0.
     returns = dataset.episode_returns(config.discount)
+    rewarded = returns[returns > 0] if (returns > 0).any() else returns
     targets = {
-        "low": float(np.percentile(returns, 10)),
-        "median": norm.dataset_return_median,
+        "low": float(np.percentile(rewarded, 25)),
+        "median": float(np.median(rewarded)),
         "above max": 1.5 * norm.dataset_return_max,
     }
     check = DoubleCheckConfig(num_candidates=num_candidates)
