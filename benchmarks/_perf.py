@@ -120,10 +120,14 @@ def write_report() -> None:
                 f"{1000 * r['latency_s']:.1f} | {r['gflop']:.2f} | {1000 * r['floor_s']:.1f} | {r['fraction']:.0%} |"
             )
         lines.append("")
-    lines += ["## Targets", "",
-              "Issue targets: the paper-width training step at ≥ 50% of its matmul floor rate; the",
-              "N = 300 double-check step at ≥ 67%. The tables above say where we stand (eager PyTorch,",
-              "no torch.compile). Known costs: three transformer passes per training step",
-              "(reconstruction, value pass, EMA-target value pass), dropout's random numbers, and",
-              "element-wise work (LayerNorm, GELU, softmax) that the matmul floor does not count.", ""]
+    lines += [
+        "## Targets",
+        "",
+        "Issue targets: the paper-width training step at ≥ 50% of its matmul floor rate; the",
+        "N = 300 double-check step at ≥ 67%. The tables above say where we stand (eager PyTorch,",
+        "no torch.compile). Known costs: three transformer passes per training step",
+        "(reconstruction, value pass, EMA-target value pass), dropout's random numbers, and",
+        "element-wise work (LayerNorm, GELU, softmax) that the matmul floor does not count.",
+        "",
+    ]
     (RESULTS / "perf.md").write_text("\n".join(lines) + "\n")

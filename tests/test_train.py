@@ -43,10 +43,10 @@ def test_losses_fall(tiny_maze: EpisodeDataset, tmp_path: Path) -> None:
 @pytest.mark.parametrize("design", ["causal", "paper", "iql"])
 def test_every_value_design_trains(tiny_maze: EpisodeDataset, tmp_path: Path, design: str) -> None:
     trainer = _trainer(tiny_maze, tmp_path / design, value_design=design)
-    before = [p.detach().clone() for p in trainer.doctor.value_head.parameters()]
+    before = [p.detach().clone() for p in trainer.model.value_head.parameters()]
     summary = trainer.train()
     assert summary["steps"] == 6 and np.isfinite(summary["final"]["td"])
-    after = list(trainer.doctor.value_head.parameters())
+    after = list(trainer.model.value_head.parameters())
     assert any(not torch.equal(a, b) for a, b in zip(before, after, strict=True))
 
 

@@ -9,11 +9,18 @@ from typing import Any
 
 import numpy as np
 
+from doctor_rl.baselines.dt import BatchedDTPolicy, DecisionTransformer
 from doctor_rl.checkpoint import latest_checkpoint, load_weights
 from doctor_rl.config import TrainConfig
 from doctor_rl.doctor import Doctor, Normalization
-from doctor_rl.double_check import BatchedDoctorPolicy, DoctorPolicy, DoubleCheckConfig
+from doctor_rl.double_check import (
+    BatchedDoctorPolicy,
+    DoctorPolicy,
+    DoubleCheckConfig,
+    ReturnConditionedHistory,
+)
 from doctor_rl.tasks import Task, get_task
+from doctor_rl.train import build_model
 
 
 class Agent:
@@ -23,14 +30,14 @@ class Agent:
         checkpoint: Path,
         config: TrainConfig,
         normalization: Normalization,
-        doctor: Doctor,
+        model: Doctor | DecisionTransformer,
         dataset_record: dict[str, Any],
     ):
         self.run_dir = run_dir
         self.checkpoint = checkpoint
         self.config = config
         self.normalization = normalization
-        self.doctor = doctor.eval()
+        self.model = model.eval()
         self.dataset_record = dataset_record
 
     @classmethod
@@ -51,11 +58,9 @@ class Agent:
         normalization = Normalization(**json.loads((run_dir / "normalization.json").read_text()))
         dataset_record = json.loads((run_dir / "dataset.json").read_text())
         task = get_task(config.task)
-        doctor = Doctor(
-            task.obs_dim, task.act_dim, config.resolved_context(), config.model, config.value_design
-        )
-        load_weights(checkpoint, doctor)
-        return cls(run_dir, checkpoint, config, normalization, doctor, dataset_record)
+        model, _, _ = build_model(config, task.obs_dim, task.act_dim, config.resolved_context())
+        load_weights(checkpoint, model)
+        return cls(run_dir, checkpoint, config, normalization, model, dataset_record)
 
     @property
     def task(self) -> Task:
@@ -76,14 +81,17 @@ class Agent:
         target_returns: np.ndarray,
         double_check: DoubleCheckConfig | None = None,
         seed: int = 0,
-    ) -> BatchedDoctorPolicy:
+    ) -> ReturnConditionedHistory:
+        """The method's policy for E environments: Doctor's double check; MTM's single
+        return token (the double check with N = 1); DT's own evaluation."""
+        targets = np.asarray(target_returns, dtype=np.float64)
+        if isinstance(self.model, DecisionTransformer):
+            return BatchedDTPolicy(self.model, self.normalization, self.config.discount, targets)
+        config = double_check or DoubleCheckConfig()
+        if self.config.method == "mtm":
+            config = replace(config, num_candidates=1)
         return BatchedDoctorPolicy(
-            self.doctor,
-            self.normalization,
-            self.config.discount,
-            np.asarray(target_returns, dtype=np.float64),
-            double_check or DoubleCheckConfig(),
-            seed,
+            self.model, self.normalization, self.config.discount, targets, config, seed
         )
 
     def policy(

@@ -76,7 +76,7 @@ def save_checkpoint(
     run_dir: Path,
     step: int,
     online: nn.Module,
-    target: nn.Module,
+    target: nn.Module | None,
     optimizers: Mapping[str, Optimizer],
     state: dict[str, Any],
 ) -> Path:
@@ -88,9 +88,10 @@ def save_checkpoint(
     weights = {
         f"online.{k}": v.detach().clone().contiguous() for k, v in online.state_dict().items()
     }
-    weights.update(
-        {f"target.{k}": v.detach().clone().contiguous() for k, v in target.state_dict().items()}
-    )
+    if target is not None:
+        weights.update(
+            {f"target.{k}": v.detach().clone().contiguous() for k, v in target.state_dict().items()}
+        )
     save_file(weights, str(tmp / "weights.safetensors"))
     optimizer_tensors: dict[str, torch.Tensor] = {"rng.torch": torch.get_rng_state()}
     optimizer_meta: dict[str, Any] = {}
@@ -126,12 +127,13 @@ def load_weights(folder: Path, module: nn.Module, prefix: str = "online") -> Non
 def load_checkpoint(
     folder: Path,
     online: nn.Module,
-    target: nn.Module,
+    target: nn.Module | None,
     optimizers: Mapping[str, Optimizer],
 ) -> dict[str, Any]:
     """Restore weights, optimizers and the torch RNG; return ``state.json``."""
     load_weights(folder, online, "online")
-    load_weights(folder, target, "target")
+    if target is not None:
+        load_weights(folder, target, "target")
     state: dict[str, Any] = json.loads((folder / "state.json").read_text())
     tensors = load_file(str(folder / "optimizer.safetensors"))
     for name, optimizer in optimizers.items():

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import sys
 from collections.abc import Callable
 from functools import wraps
 from typing import Annotated, Any, TypeVar
@@ -20,6 +21,8 @@ data_app = typer.Typer(
     help="Build, inspect, list and validate offline datasets.", no_args_is_help=True
 )
 app.add_typer(data_app, name="data")
+experiment_app = typer.Typer(help="The paper's experiments (E2–E4).", no_args_is_help=True)
+app.add_typer(experiment_app, name="experiment")
 
 F = TypeVar("F", bound=Callable[..., Any])
 
@@ -204,6 +207,7 @@ def data_validate(
 def train(
     task: Annotated[str, typer.Option(help="Task name, e.g. maze2d-umaze.")] = "maze2d-umaze",
     preset_name: Annotated[str, typer.Option("--preset", help="paper, cpu or tiny.")] = "cpu",
+    method: Annotated[str, typer.Option(help="doctor, mtm or dt.")] = "doctor",
     seed: Annotated[
         int, typer.Option(help="Seed of sampling, masks, initialisation, dropout.")
     ] = 0,
@@ -219,7 +223,7 @@ def train(
     resume: Annotated[bool, typer.Option("--resume", help="Continue the run in --out.")] = False,
     quiet: Annotated[bool, typer.Option("--quiet", help="No progress bar.")] = False,
 ) -> None:
-    """Train Doctor offline (paper Eq. 6) and checkpoint into --out."""
+    """Train Doctor (paper Eq. 6), or a baseline with --method, and checkpoint into --out."""
     from pathlib import Path
 
     from doctor_rl.config import TrainConfig, preset
@@ -241,7 +245,9 @@ def train(
         ):
             if value is not None:
                 overrides[key] = value
-        config = preset(preset_name, task=task, **overrides)
+        if method not in ("doctor", "mtm", "dt"):
+            raise ValueError(f"--method must be doctor, mtm or dt, got {method}")
+        config = preset(preset_name, task=task, method=method, **overrides)  # type: ignore[arg-type]
     summary = Trainer(config, run_dir, progress=not quiet).train(resume=resume)
     checkpoint = run_dir / summary["checkpoint"]
     typer.echo(f"trained {summary['steps']} steps in {summary['wall_s']} s → {checkpoint}")
@@ -327,6 +333,68 @@ def quickstart(
     )
     typer.echo(format_table(summary))
     typer.echo(f"wrote {Path(out) / 'quickstart.png'} and {Path(out) / 'quickstart.json'}")
+
+
+def _floats(text: str | None) -> list[float] | None:
+    return None if text is None else [float(v) for v in text.split(",") if v.strip()]
+
+
+@experiment_app.command("alignment")
+@_clean_errors
+def experiment_alignment(
+    task: Annotated[str, typer.Option(help="Task name.")] = "maze2d-umaze",
+    methods: Annotated[str, typer.Option(help="Comma-separated: doctor,dt,mtm.")] = "doctor,dt,mtm",
+    seeds: Annotated[int, typer.Option(help="Seeds 0..S-1 per method.")] = 3,
+    preset_name: Annotated[str, typer.Option("--preset")] = "cpu",
+    out: Annotated[
+        str | None, typer.Option(help="Output folder; default runs/alignment-TASK.")
+    ] = None,
+    dataset: Annotated[str | None, typer.Option(help="Dataset spec; default: the task's.")] = None,
+    targets: Annotated[str | None, typer.Option(help="Comma-separated target returns.")] = None,
+    num_targets: Annotated[int, typer.Option(help="Grid size when --targets is not given.")] = 8,
+    target_max_factor: Annotated[
+        float, typer.Option(help="Grid top = factor × data max (paper: up to 3).")
+    ] = 1.5,
+    remove_top: Annotated[
+        str, typer.Option(help="E3: % of top trajectories removed, e.g. 0,10,30,50.")
+    ] = "0",
+    num_candidates: Annotated[
+        str, typer.Option(help="E4: Doctor's N values, e.g. 2,5,10,100,300.")
+    ] = "64",
+    episodes: Annotated[int, typer.Option()] = 10,
+    discount: Annotated[float, typer.Option(help="γ of every method's return tokens.")] = 1.0,
+    steps: Annotated[int | None, typer.Option(help="Override the preset's step count.")] = None,
+    quiet: Annotated[bool, typer.Option("--quiet")] = False,
+) -> None:
+    """E2 (and E3 with --remove-top, E4 with --num-candidates): achieved vs target return."""
+    from pathlib import Path
+
+    from doctor_rl.experiments.alignment import format_report, run_alignment
+
+    method_list = [m.strip() for m in methods.split(",") if m.strip()]
+    for method in method_list:
+        if method not in ("doctor", "dt", "mtm"):
+            raise ValueError(f"unknown method '{method}' (doctor, dt, mtm)")
+    overrides: dict[str, Any] = {} if steps is None else {"steps": steps}
+    summary = run_alignment(
+        task,
+        method_list,  # type: ignore[arg-type]
+        list(range(seeds)),
+        Path(out or f"runs/alignment-{task}"),
+        preset_name=preset_name,
+        dataset_spec=dataset,
+        targets=_floats(targets),
+        num_targets=num_targets,
+        target_max_factor=target_max_factor,
+        remove_top=[v / 100 for v in _floats(remove_top) or [0.0]],
+        num_candidates=[int(v) for v in _floats(num_candidates) or [64]],
+        episodes=episodes,
+        discount=discount,
+        progress=not quiet,
+        command="doctor-rl " + " ".join(sys.argv[1:]),
+        **overrides,
+    )
+    typer.echo(format_report(summary))
 
 
 @app.command("tasks")

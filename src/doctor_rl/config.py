@@ -15,6 +15,7 @@ from typing import Any, Literal
 
 from doctor_rl.tasks import Family, get_task
 
+Method = Literal["doctor", "mtm", "dt"]
 ValueDesign = Literal["causal", "paper", "iql"]
 SelectionMode = Literal["alignment", "max"]
 
@@ -38,6 +39,7 @@ class ModelConfig:
 @dataclass
 class TrainConfig:
     task: str = "maze2d-umaze"  # task name from the registry
+    method: Method = "doctor"  # doctor; mtm (no TD loss, no double check); dt (baselines/dt.py)
     dataset: str | None = None  # dataset spec (task name, Minari id, HDF5 path); None: the task's
     context: int | None = None  # window length K; None: paper D.2 per family (4 / 10 / 12)
     batch_size: int = 1024  # windows per step (paper: 1024)
@@ -98,9 +100,33 @@ class TrainConfig:
         return cls.from_dict(json.loads(path.read_text()))
 
 
-def preset(name: str, task: str = "maze2d-umaze", **overrides: Any) -> TrainConfig:
+def preset(
+    name: str, task: str = "maze2d-umaze", method: Method = "doctor", **overrides: Any
+) -> TrainConfig:
     """``paper``: D.2 exactly. ``cpu``: trains and evaluates Maze2D umaze in minutes on
-    2 cores (chosen by measurement, see docs/results/perf.md). ``tiny``: tests."""
+    2 cores (chosen by measurement, see docs/results/perf.md). ``tiny``: tests.
+
+    ``method="dt"``: Decision Transformer's own defaults at ``paper`` (Chen et al.
+    2021: width 128, 3 blocks, 1 head, dropout 0.1, batch 64, lr 1e-4, weight decay
+    1e-4, 10k warmup, 100k steps, K = 20, undiscounted returns); at ``cpu`` / ``tiny``
+    the same sizes and budgets as Doctor's, so the comparison is like for like.
+    ``method="mtm"``: Doctor's presets (the TD loss is simply off).
+    """
+    if name == "paper" and method == "dt":
+        config = TrainConfig(
+            task=task,
+            method="dt",
+            context=20,
+            batch_size=64,
+            steps=100_000,
+            lr=1e-4,
+            weight_decay=1e-4,
+            warmup_steps=10_000,
+            discount=1.0,
+            bf16=False,
+            model=ModelConfig(width=128, encoder_layers=2, decoder_layers=1, heads=1),
+        )
+        return _apply(config, overrides)
     if name == "paper":
         config = TrainConfig(task=task)
     elif name == "cpu":
@@ -132,6 +158,14 @@ def preset(name: str, task: str = "maze2d-umaze", **overrides: Any) -> TrainConf
         )
     else:
         raise ValueError(f"unknown preset '{name}' (paper, cpu, tiny)")
+    config.method = method
+    if method == "dt":
+        config.discount = 1.0
+    return _apply(config, overrides)
+
+
+def _apply(config: TrainConfig, overrides: dict[str, Any]) -> TrainConfig:
+    overrides = dict(overrides)
     model_overrides = overrides.pop("model", None)
     config = dataclasses.replace(config, **overrides)
     if model_overrides:

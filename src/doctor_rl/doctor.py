@@ -148,6 +148,11 @@ def joint_loss(
         "recon_state": _masked_mse(recon["states"], states, valid * masked[:, 1]),
         "recon_action": _masked_mse(recon["actions"], actions, valid * masked[:, 2]),
     }
+    if config.method == "mtm":  # MTM: the same model and loss, without the TD term
+        zero = torch.zeros((), device=states.device)
+        losses["td"], losses["q_mean"] = zero, zero
+        losses["loss"] = losses["recon_return"] + losses["recon_state"] + losses["recon_action"]
+        return losses
     latents = doctor.value_inputs(recon, states, actions, timesteps)
     with torch.no_grad():
         target_recon = (

@@ -43,24 +43,24 @@ class DoubleCheckConfig:
         return asdict(self)
 
 
-class BatchedDoctorPolicy:
-    """The double-check policy for E environments stepped in lockstep."""
+class ReturnConditionedHistory:
+    """What every return-conditioned policy here keeps for E environments stepped in
+    lockstep: the last K states, actions and target returns, the window built from
+    them (current step at position ``p = min(t, K − 1)``), and the target update
+    ``R ← (R − r) / γ`` (DT's ``R − r`` when γ = 1)."""
 
     def __init__(
         self,
-        doctor: Doctor,
+        obs_dim: int,
+        act_dim: int,
+        context: int,
         normalization: Normalization,
         discount: float,
         target_returns: np.ndarray,
-        config: DoubleCheckConfig,
-        seed: int = 0,
     ):
-        self.doctor = doctor.eval()
+        self.obs_dim, self.act_dim, self.context = obs_dim, act_dim, context
         self.norm = normalization
         self.discount = discount
-        self.config = config
-        self.context = doctor.transformer.context
-        self.rng = np.random.default_rng(seed)
         self.num_envs = int(np.asarray(target_returns).shape[0])
         self.initial_targets = np.asarray(target_returns, dtype=np.float64).copy()
         self.reset()
@@ -77,12 +77,19 @@ class BatchedDoctorPolicy:
     def current_targets(self) -> np.ndarray:
         return self.targets[-1]
 
-    def _window(self) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor, int]:
+    def _record_state(self, observations: np.ndarray) -> None:
+        self.states.append(np.asarray(observations, dtype=np.float32).reshape(self.num_envs, -1))
+
+    def _record_action(self, actions: np.ndarray) -> None:
+        self.actions.append(actions.astype(np.float32))
+
+    def window(self) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor, int]:
+        """(returns, normalised states, actions, timesteps) windows (E, K, ·) and p."""
         k, e = self.context, self.num_envs
         p = min(self.t, k - 1)
         first = self.t - p
-        states = np.zeros((e, k, self.doctor.transformer.obs_dim), dtype=np.float32)
-        actions = np.zeros((e, k, self.doctor.transformer.act_dim), dtype=np.float32)
+        states = np.zeros((e, k, self.obs_dim), dtype=np.float32)
+        actions = np.zeros((e, k, self.act_dim), dtype=np.float32)
         returns = np.zeros((e, k), dtype=np.float32)
         # The histories keep only the last K entries: index them from the end.
         states[:, : p + 1] = np.stack(self.states[-(p + 1) :], axis=1)
@@ -102,11 +109,49 @@ class BatchedDoctorPolicy:
             p,
         )
 
+    def act(self, observations: np.ndarray) -> np.ndarray:
+        raise NotImplementedError
+
+    def observe(self, rewards: np.ndarray) -> None:
+        """The rewards of the step just taken: advance the target returns."""
+        self.targets.append(
+            (self.current_targets - np.asarray(rewards, dtype=np.float64)) / self.discount
+        )
+        self.t += 1
+        keep = self.context  # only the last K steps are ever looked at
+        if len(self.states) > keep:
+            self.states, self.actions, self.targets = (
+                self.states[-keep:],
+                self.actions[-keep:],
+                self.targets[-keep - 1 :],
+            )
+
+
+class BatchedDoctorPolicy(ReturnConditionedHistory):
+    """The double-check policy for E environments stepped in lockstep."""
+
+    def __init__(
+        self,
+        doctor: Doctor,
+        normalization: Normalization,
+        discount: float,
+        target_returns: np.ndarray,
+        config: DoubleCheckConfig,
+        seed: int = 0,
+    ):
+        self.doctor = doctor.eval()
+        self.config = config
+        self.rng = np.random.default_rng(seed)
+        model = doctor.transformer
+        super().__init__(
+            model.obs_dim, model.act_dim, model.context, normalization, discount, target_returns
+        )
+
     @torch.no_grad()
     def act(self, observations: np.ndarray) -> np.ndarray:
         """Actions (E, act_dim) for the current observations (E, obs_dim)."""
-        self.states.append(np.asarray(observations, dtype=np.float32).reshape(self.num_envs, -1))
-        returns, states, actions, timesteps, p = self._window()
+        self._record_state(observations)
+        returns, states, actions, timesteps, p = self.window()
         e, n, k = self.num_envs, self.config.num_candidates, self.context
         target = self.current_targets
         if n == 1:
@@ -146,29 +191,15 @@ class BatchedDoctorPolicy:
         picked: np.ndarray = candidate_actions.view(e, n, -1)[np.arange(e), chosen].numpy()
         self.last_q = q[np.arange(e), chosen]
         self.last_candidates = {"returns": candidates, "q": q, "chosen": chosen}
-        self.actions.append(picked.astype(np.float32))
+        self._record_action(picked)
         return picked
-
-    def observe(self, rewards: np.ndarray) -> None:
-        """The rewards of the step just taken: advance the target returns."""
-        self.targets.append(
-            (self.current_targets - np.asarray(rewards, dtype=np.float64)) / self.discount
-        )
-        self.t += 1
-        keep = self.context  # only the last K steps are ever looked at
-        if len(self.states) > keep:
-            self.states, self.actions, self.targets = (
-                self.states[-keep:],
-                self.actions[-keep:],
-                self.targets[-keep - 1 :],
-            )
 
 
 class DoctorPolicy:
     """One environment: ``policy.act(obs)`` → action, ``policy.observe(reward)`` after
     the step (the skill dial: the target return is set when the policy is made)."""
 
-    def __init__(self, batched: BatchedDoctorPolicy):
+    def __init__(self, batched: ReturnConditionedHistory):
         self._batched = batched
 
     def reset(self) -> None:

@@ -18,7 +18,7 @@ import numpy as np
 
 from doctor_rl.agent import Agent
 from doctor_rl.checkpoint import write_json
-from doctor_rl.double_check import DoubleCheckConfig
+from doctor_rl.double_check import BatchedDoctorPolicy, DoubleCheckConfig
 from doctor_rl.envs import make_env
 from doctor_rl.provenance import code_version
 from doctor_rl.tasks import LOCAL_LABEL
@@ -117,7 +117,10 @@ def evaluate(
             "source": reference.source,
         },
         "label": agent.dataset_record.get("label") or "",
-        "double_check": config.to_dict(),
+        "method": agent.config.method,
+        "double_check": policy.config.to_dict()
+        if isinstance(policy, BatchedDoctorPolicy)
+        else None,
         "dataset": {k: agent.dataset_record.get(k) for k in ("spec", "source", "content_hash")},
         "checkpoint": str(agent.checkpoint),
         "config": agent.config.to_dict(),

@@ -18,6 +18,7 @@ from typing import Any
 import numpy as np
 import torch
 
+from doctor_rl.baselines.dt import DecisionTransformer, dt_loss
 from doctor_rl.checkpoint import latest_checkpoint, load_checkpoint, save_checkpoint, write_json
 from doctor_rl.config import TrainConfig
 from doctor_rl.data.dataset import EpisodeDataset
@@ -37,6 +38,34 @@ def learning_rate(config: TrainConfig, step: int) -> float:
     progress = min((step - config.warmup_steps) / span, 1.0)
     floor = config.lr_floor
     return config.lr * (floor + (1 - floor) * 0.5 * (1 + math.cos(math.pi * progress)))
+
+
+def build_model(
+    config: TrainConfig, obs_dim: int, act_dim: int, context: int
+) -> tuple[Doctor | DecisionTransformer, Doctor | None, dict[str, torch.optim.Optimizer]]:
+    """The method's network, its EMA target (Doctor only) and its optimizers."""
+    if config.method == "dt":
+        dt = DecisionTransformer(obs_dim, act_dim, context, config.model)
+        optimizer = torch.optim.AdamW(
+            dt.parameters(), lr=config.lr, betas=config.betas, weight_decay=config.weight_decay
+        )
+        return dt, None, {"transformer": optimizer}
+    doctor = Doctor(obs_dim, act_dim, context, config.model, config.value_design)
+    target = copy.deepcopy(doctor).requires_grad_(False)
+    optimizers: dict[str, torch.optim.Optimizer] = {
+        "transformer": torch.optim.AdamW(
+            doctor.transformer.parameters(),
+            lr=config.lr,
+            betas=config.betas,
+            weight_decay=config.weight_decay,
+        ),
+        "value_head": torch.optim.Adam(
+            doctor.value_head.parameters(),
+            lr=config.value_lr,
+            weight_decay=config.value_weight_decay,
+        ),
+    }
+    return doctor, target, optimizers
 
 
 def batch_to_tensors(batch: dict[str, np.ndarray], norm: Normalization) -> dict[str, torch.Tensor]:
@@ -81,23 +110,9 @@ class Trainer:
             dataset, self.context, seed=config.seed, return_discount=config.discount
         )
         self.mask_rng = np.random.default_rng([config.seed, 1])
-        self.doctor = Doctor(
-            dataset.obs_dim, dataset.act_dim, self.context, config.model, config.value_design
+        self.model, self.target, self.optimizers = build_model(
+            config, dataset.obs_dim, dataset.act_dim, self.context
         )
-        self.target = copy.deepcopy(self.doctor).requires_grad_(False)
-        self.optimizers = {
-            "transformer": torch.optim.AdamW(
-                self.doctor.transformer.parameters(),
-                lr=config.lr,
-                betas=config.betas,
-                weight_decay=config.weight_decay,
-            ),
-            "value_head": torch.optim.Adam(
-                self.doctor.value_head.parameters(),
-                lr=config.value_lr,
-                weight_decay=config.value_weight_decay,
-            ),
-        }
         self.step = 0
 
     # ------------------------------------------------------------------ run folder
@@ -131,7 +146,7 @@ class Trainer:
                 raise ValueError(
                     f"{self.run_dir} was trained on another dataset (content hash differs)"
                 )
-            state = load_checkpoint(existing, self.doctor, self.target, self.optimizers)
+            state = load_checkpoint(existing, self.model, self.target, self.optimizers)
             self.step = int(state["step"])
             self.sampler.load_state_dict(state["sampler_rng"])
             self.mask_rng.bit_generator.state = state["mask_rng"]
@@ -166,7 +181,7 @@ class Trainer:
         return save_checkpoint(
             self.run_dir,
             self.step,
-            self.doctor,
+            self.model,
             self.target,
             self.optimizers,
             {
@@ -187,16 +202,21 @@ class Trainer:
                 self.mask_rng, self.context, config.mask_ratios, config.inference_mask_prob
             )
         )
-        self.doctor.train()
+        self.model.train()
         with torch.autocast("cpu", dtype=torch.bfloat16, enabled=config.bf16):
-            losses = joint_loss(self.doctor, self.target, batch, visible, config, self.expectile)
+            if isinstance(self.model, Doctor):
+                assert self.target is not None
+                losses = joint_loss(self.model, self.target, batch, visible, config, self.expectile)
+            else:
+                losses = dt_loss(self.model, batch)
         for optimizer in self.optimizers.values():
             optimizer.zero_grad(set_to_none=True)
         losses["loss"].backward()  # type: ignore[no-untyped-call]
-        torch.nn.utils.clip_grad_norm_(self.doctor.parameters(), config.grad_clip)
+        torch.nn.utils.clip_grad_norm_(self.model.parameters(), config.grad_clip)
         for optimizer in self.optimizers.values():
             optimizer.step()
-        ema_update(self.target, self.doctor, config.target_ema)
+        if self.target is not None and config.method == "doctor":
+            ema_update(self.target, self.model, config.target_ema)
         self.step += 1
         return {key: float(value.detach()) for key, value in losses.items()} | {"lr": lr}
 

@@ -1,0 +1,261 @@
+"""Return alignment (paper Fig. 1, 3, 4, 5; METHOD.md §8: E2, E3, E4).
+
+For each method and seed: train (or reuse a finished run in the output folder;
+an interrupted one resumes), then evaluate over a grid of target returns from the
+dataset's low end to ``target_max_factor`` × its max. Writes into ``out``:
+
+- ``alignment.json``: every (remove_top, method, N, seed, target, episode) return,
+  the metrics, the dataset hashes, commands and wall times;
+- ``alignment.png`` (and ``alignment_N.png`` for E4): achieved vs target per method,
+  mean ± std over seeds, the ideal diagonal, a vertical line at the dataset's max;
+- ``alignment.md``: per method, mean |achieved − target| / the dataset's return
+  range inside and beyond its support, Spearman's rank correlation, best return.
+
+Alignment compares returns in the units of the return token; by default runs use
+``discount = 1`` so those are plain episode returns (METHOD.md §2).
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from collections.abc import Sequence
+from dataclasses import replace
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from doctor_rl.checkpoint import latest_checkpoint, write_json
+from doctor_rl.config import Method, preset
+from doctor_rl.experiments.metrics import alignment_metrics
+from doctor_rl.provenance import code_version
+
+
+def _train_or_reuse(config: Any, run_dir: Path, dataset: Any, progress: bool) -> float:
+    from doctor_rl.train import Trainer
+
+    existing = latest_checkpoint(run_dir)
+    if existing is not None and int(existing.name.split("_")[1]) >= config.steps:
+        return 0.0
+    started = time.perf_counter()
+    Trainer(config, run_dir, dataset=dataset, progress=progress).train(resume=existing is not None)
+    return time.perf_counter() - started
+
+
+def run_alignment(
+    task: str,
+    methods: Sequence[Method],
+    seeds: Sequence[int],
+    out: Path,
+    *,
+    preset_name: str = "cpu",
+    dataset_spec: str | None = None,
+    targets: Sequence[float] | None = None,
+    num_targets: int = 8,
+    target_max_factor: float = 1.5,
+    remove_top: Sequence[float] = (0.0,),
+    num_candidates: Sequence[int] = (64,),
+    episodes: int = 10,
+    discount: float = 1.0,
+    progress: bool = True,
+    command: str = "",
+    **overrides: Any,
+) -> dict[str, Any]:
+    from doctor_rl.agent import load
+    from doctor_rl.data.loaders import load as load_dataset
+    from doctor_rl.double_check import DoubleCheckConfig
+    from doctor_rl.evaluate import evaluate
+
+    started = time.perf_counter()
+    out.mkdir(parents=True, exist_ok=True)
+    base = load_dataset(dataset_spec or task, task=task)
+    records: list[dict[str, Any]] = []
+    groups: list[dict[str, Any]] = []
+    timings: dict[str, float] = {}
+    for fraction in remove_top:
+        data = base.drop_top_fraction(fraction) if fraction > 0 else base
+        returns = data.episode_returns(discount)
+        data_min, data_max = float(returns.min()), float(returns.max())
+        grid = (
+            list(targets)
+            if targets is not None
+            else np.linspace(data_min, target_max_factor * data_max, num_targets).tolist()
+        )
+        for method in methods:
+            for n in num_candidates if method == "doctor" else [1]:
+                per_seed = []
+                for seed in seeds:
+                    tag = f"{method}-top{round(100 * fraction)}-s{seed}"
+                    run_dir = out / "runs" / tag
+                    config = preset(
+                        preset_name,
+                        task=task,
+                        method=method,
+                        seed=seed,
+                        discount=discount,
+                        dataset=dataset_spec,
+                        **overrides,
+                    )
+                    timings[f"train {tag}"] = round(
+                        _train_or_reuse(config, run_dir, data, progress), 1
+                    )
+                    agent = load(run_dir)
+                    check = replace(DoubleCheckConfig(), num_candidates=n)
+                    means = []
+                    for target in grid:
+                        eval_path = run_dir / "eval" / f"align_N{n}_target{target:.4f}.json"
+                        if eval_path.exists():
+                            payload = json.loads(eval_path.read_text())
+                        else:
+                            result = evaluate(
+                                agent,
+                                target,
+                                episodes=episodes,
+                                seed=seed,
+                                double_check=check,
+                                progress=False,
+                            )
+                            result.save(eval_path)
+                            payload = result.payload
+                        achieved = payload["discounted_returns"]
+                        means.append(float(np.mean(achieved)))
+                        for episode, value in enumerate(achieved):
+                            records.append(
+                                {
+                                    "remove_top": fraction,
+                                    "method": method,
+                                    "num_candidates": n,
+                                    "seed": seed,
+                                    "target": target,
+                                    "episode": episode,
+                                    "return": value,
+                                }
+                            )
+                    per_seed.append(means)
+                achieved_by_seed = np.array(per_seed)  # (seeds, targets)
+                mean = achieved_by_seed.mean(axis=0)
+                groups.append(
+                    {
+                        "remove_top": fraction,
+                        "method": method,
+                        "num_candidates": n,
+                        "targets": grid,
+                        "achieved_mean": mean.tolist(),
+                        "achieved_std": achieved_by_seed.std(axis=0).tolist(),
+                        "data_min": data_min,
+                        "data_max": data_max,
+                        "dataset_hash": data.content_hash(),
+                        "metrics": alignment_metrics(grid, mean, data_min, data_max),
+                    }
+                )
+    summary = {
+        "task": task,
+        "methods": list(methods),
+        "seeds": list(seeds),
+        "preset": preset_name,
+        "discount": discount,
+        "episodes": episodes,
+        "remove_top": list(remove_top),
+        "num_candidates": list(num_candidates),
+        "base_dataset_hash": base.content_hash(),
+        "base_dataset_source": base.source,
+        "command": command,
+        "code_version": code_version(),
+        "wall_s": round(time.perf_counter() - started, 1),
+        "timings_s": timings,
+        "groups": groups,
+        "records": records,
+    }
+    write_json(out / "alignment.json", summary)
+    (out / "alignment.md").write_text(format_report(summary) + "\n")
+    plot_alignment(summary, out)
+    return summary
+
+
+def _fmt(value: float) -> str:
+    return "–" if np.isnan(value) else f"{value:.3f}"
+
+
+def format_report(summary: dict[str, Any]) -> str:
+    lines = [
+        f"# Return alignment on {summary['task']}",
+        "",
+        f"Command: `{summary['command']}`  ",
+        f"Preset {summary['preset']}, γ = {summary['discount']}, seeds {summary['seeds']}, "
+        f"{summary['episodes']} episodes per target, code {summary['code_version']}, "
+        f"wall {summary['wall_s']} s.  ",
+        f"Dataset: {summary['base_dataset_source']}, sha256 {summary['base_dataset_hash'][:16]}…",
+        "",
+        "Error = mean |achieved − target| / (dataset max − min) over the targets inside "
+        "(≤ dataset max) or beyond the data's support; ρ = Spearman(target, achieved).",
+        "",
+        "| top removed | method | N | error inside | error beyond | ρ | best return | data max |",
+        "|---|---|---|---|---|---|---|---|",
+    ]
+    for group in summary["groups"]:
+        m = group["metrics"]
+        lines.append(
+            f"| {round(100 * group['remove_top'])}% | {group['method']} | "
+            f"{group['num_candidates']} | "
+            f"{_fmt(m['error_inside'])} | {_fmt(m['error_beyond'])} | {_fmt(m['spearman'])} | "
+            f"{m['best']:.2f} | {group['data_max']:.2f} |"
+        )
+    return "\n".join(lines)
+
+
+def plot_alignment(summary: dict[str, Any], out: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fractions = summary["remove_top"]
+    fig, axes = plt.subplots(1, len(fractions), figsize=(5 * len(fractions), 4.5), squeeze=False)
+    for ax, fraction in zip(axes[0], fractions, strict=True):
+        groups = [g for g in summary["groups"] if g["remove_top"] == fraction]
+        n_max = max(g["num_candidates"] for g in groups)
+        top = 0.0
+        for g in groups:
+            if g["method"] == "doctor" and g["num_candidates"] != n_max:
+                continue
+            t, m, s = (
+                np.array(g["targets"]),
+                np.array(g["achieved_mean"]),
+                np.array(g["achieved_std"]),
+            )
+            label = g["method"] + (f" (N={g['num_candidates']})" if g["method"] == "doctor" else "")
+            ax.plot(t, m, "o-", label=label)
+            ax.fill_between(t, m - s, m + s, alpha=0.2)
+            top = max(top, t.max(), (m + s).max())
+        ax.plot([0, top], [0, top], "k--", lw=1, label="ideal")
+        ax.axvline(groups[0]["data_max"], color="grey", ls=":", lw=1, label="dataset max")
+        ax.set_title(f"{summary['task']}, top {round(100 * fraction)}% removed", fontsize=10)
+        ax.set_xlabel(f"target return (γ={summary['discount']})")
+        ax.set_ylabel("achieved return")
+        ax.legend(fontsize=8)
+    fig.text(
+        0.01,
+        0.01,
+        f"{summary['base_dataset_hash'][:12]} · seeds {summary['seeds']} · "
+        f"{summary['code_version']}",
+        fontsize=6,
+        color="grey",
+    )
+    fig.tight_layout()
+    fig.savefig(out / "alignment.png", dpi=110)
+    plt.close(fig)
+    doctor = [g for g in summary["groups"] if g["method"] == "doctor"]
+    if len({g["num_candidates"] for g in doctor}) > 1:
+        fig, ax = plt.subplots(figsize=(5.5, 4.5))
+        for g in doctor:
+            ax.plot(g["targets"], g["achieved_mean"], "o-", label=f"N={g['num_candidates']}")
+        top = max(max(g["targets"]) for g in doctor)
+        ax.plot([0, top], [0, top], "k--", lw=1, label="ideal")
+        ax.set_xlabel("target return")
+        ax.set_ylabel("achieved return")
+        ax.set_title(f"Doctor, effect of N ({summary['task']})", fontsize=10)
+        ax.legend(fontsize=8)
+        fig.tight_layout()
+        fig.savefig(out / "alignment_N.png", dpi=110)
+        plt.close(fig)

@@ -1,0 +1,123 @@
+"""DT and MTM in the same framework, the alignment metrics and the experiment command."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+import doctor_rl
+from doctor_rl.baselines.dt import BatchedDTPolicy, DecisionTransformer
+from doctor_rl.config import ModelConfig, preset
+from doctor_rl.data.dataset import EpisodeDataset
+from doctor_rl.double_check import BatchedDoctorPolicy
+from doctor_rl.evaluate import evaluate
+from doctor_rl.experiments.metrics import alignment_metrics, spearman
+from doctor_rl.train import Trainer
+
+
+def test_dt_is_causal() -> None:
+    torch.manual_seed(0)
+    model = DecisionTransformer(
+        4, 2, 5, ModelConfig(width=32, encoder_layers=1, decoder_layers=1, heads=2, dropout=0.0)
+    ).eval()
+    returns, states = torch.randn(2, 5), torch.randn(2, 5, 4)
+    actions, timesteps = torch.rand(2, 5, 2), torch.arange(5).repeat(2, 1)
+    base = model(returns, states, actions, timesteps)
+    changed = actions.clone()
+    changed[:, 2:] = -changed[:, 2:]  # a_t and later must not affect the prediction of a_≤2
+    torch.testing.assert_close(base[:, :3], model(returns, states, changed, timesteps)[:, :3])
+    other = returns.clone()
+    other[:, 2] += 5.0  # ... but R_2 does
+    assert not torch.allclose(base[:, 2], model(other, states, actions, timesteps)[:, 2])
+
+
+@pytest.mark.parametrize("method", ["dt", "mtm"])
+def test_baseline_trains_loads_and_evaluates(
+    method: str, tiny_maze: EpisodeDataset, tmp_path: Path
+) -> None:
+    config = preset("tiny", method=method)  # type: ignore[arg-type]
+    assert config.method == method and (config.discount == 1.0) == (method == "dt")
+    Trainer(config, tmp_path / method, dataset=tiny_maze, progress=False).train()
+    agent = doctor_rl.load(tmp_path / method)
+    policy = agent.batched_policy(np.full(2, 3.0))
+    if method == "dt":
+        assert isinstance(policy, BatchedDTPolicy)
+    else:
+        assert isinstance(policy, BatchedDoctorPolicy) and policy.config.num_candidates == 1
+    result = evaluate(agent, 3.0, episodes=2)
+    assert result.payload["method"] == method and result.returns.shape == (2,)
+
+
+def test_mtm_trains_no_value_head(tiny_maze: EpisodeDataset, tmp_path: Path) -> None:
+    trainer = Trainer(
+        preset("tiny", method="mtm"), tmp_path / "mtm", dataset=tiny_maze, progress=False
+    )
+    before = [p.detach().clone() for p in trainer.model.value_head.parameters()]  # type: ignore[union-attr]
+    trainer.train()
+    after = list(trainer.model.value_head.parameters())  # type: ignore[union-attr]
+    assert all(torch.equal(a, b) for a, b in zip(before, after, strict=True))
+
+
+def test_metrics_on_a_hand_made_example() -> None:
+    # Data returns span [0, 10]; targets 2, 8 inside, 12, 15 beyond.
+    metrics = alignment_metrics([2, 8, 12, 15], [3, 6, 12, 11], data_min=0.0, data_max=10.0)
+    assert metrics["error_inside"] == pytest.approx((1 + 2) / 2 / 10)
+    assert metrics["error_beyond"] == pytest.approx((0 + 4) / 2 / 10)
+    assert metrics["spearman"] == pytest.approx(0.8)
+    assert metrics["best"] == 12
+    assert spearman([1, 2, 3], [3, 2, 1]) == pytest.approx(-1.0)
+    assert spearman([1, 2, 2, 3], [1, 2, 2, 3]) == pytest.approx(1.0)
+    assert np.isnan(spearman([1, 2, 3], [5, 5, 5]))
+
+
+def test_alignment_experiment_end_to_end(minari_root: Path, tmp_path: Path) -> None:
+    from typer.testing import CliRunner
+
+    from doctor_rl.cli import app
+
+    runner = CliRunner()
+    assert (
+        runner.invoke(
+            app, ["data", "build", "maze2d-umaze", "--steps", "2000", "--quiet"]
+        ).exit_code
+        == 0
+    )
+    out = tmp_path / "align"
+    args = [
+        "experiment",
+        "alignment",
+        "--task",
+        "maze2d-umaze",
+        "--methods",
+        "doctor,dt,mtm",
+        "--seeds",
+        "1",
+        "--preset",
+        "tiny",
+        "--targets",
+        "2,30",
+        "--episodes",
+        "1",
+        "--num-candidates",
+        "2",
+        "--out",
+        str(out),
+        "--quiet",
+    ]
+    result = runner.invoke(app, args)
+    assert result.exit_code == 0, result.output
+    summary = json.loads((out / "alignment.json").read_text())
+    assert {g["method"] for g in summary["groups"]} == {"doctor", "dt", "mtm"}
+    assert len(summary["records"]) == 3 * 2 * 1  # methods × targets × episodes
+    assert (out / "alignment.png").read_bytes()[:4] == b"\x89PNG"
+    table = (out / "alignment.md").read_text()
+    assert "| 0% | doctor | 2 |" in table and "| 0% | dt | 1 |" in table
+    again = runner.invoke(app, args)  # reuses the finished runs and evaluations
+    assert (
+        again.exit_code == 0
+        and json.loads((out / "alignment.json").read_text())["records"] == summary["records"]
+    )
