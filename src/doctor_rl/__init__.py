@@ -11,8 +11,8 @@ __version__ = "0.1.0"
 __all__ = ["__version__", "load"]
 
 
-def load(path: Any) -> Any:
+def load(path: Any, device: str = "cpu") -> Any:
     """Load a trained agent from a run folder (see :class:`doctor_rl.agent.Agent`)."""
     from doctor_rl.agent import Agent
 
-    return Agent.load(path)
+    return Agent.load(path, device)

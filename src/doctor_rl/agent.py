@@ -41,7 +41,7 @@ class Agent:
         self.dataset_record = dataset_record
 
     @classmethod
-    def load(cls, path: str | Path) -> Agent:
+    def load(cls, path: str | Path, device: str = "cpu") -> Agent:
         """``path``: a run folder (its latest checkpoint) or one checkpoint folder."""
         path = Path(path)
         if (path / "weights.safetensors").is_file():
@@ -60,6 +60,7 @@ class Agent:
         task = get_task(config.task)
         model, _, _ = build_model(config, task.obs_dim, task.act_dim, config.resolved_context())
         load_weights(checkpoint, model)
+        model.to(device)
         return cls(run_dir, checkpoint, config, normalization, model, dataset_record)
 
     @property
@@ -109,5 +110,5 @@ class Agent:
         return DoctorPolicy(self.batched_policy(np.array([target]), config, seed))
 
 
-def load(path: str | Path) -> Agent:
-    return Agent.load(path)
+def load(path: str | Path, device: str = "cpu") -> Agent:
+    return Agent.load(path, device)

@@ -48,7 +48,7 @@ def _optimizer_tensors(
     for param_id, entries in state["state"].items():
         for key, value in entries.items():
             if torch.is_tensor(value):
-                tensors[f"{name}.{param_id}.{key}"] = value.detach().clone().contiguous()
+                tensors[f"{name}.{param_id}.{key}"] = value.detach().cpu().clone().contiguous()
             else:
                 scalars.setdefault(str(param_id), {})[key] = value
     return tensors, {"param_groups": state["param_groups"], "scalars": scalars}
@@ -86,11 +86,14 @@ def save_checkpoint(
     shutil.rmtree(tmp, ignore_errors=True)
     tmp.mkdir(parents=True)
     weights = {
-        f"online.{k}": v.detach().clone().contiguous() for k, v in online.state_dict().items()
+        f"online.{k}": v.detach().cpu().clone().contiguous() for k, v in online.state_dict().items()
     }
     if target is not None:
         weights.update(
-            {f"target.{k}": v.detach().clone().contiguous() for k, v in target.state_dict().items()}
+            {
+                f"target.{k}": v.detach().cpu().clone().contiguous()
+                for k, v in target.state_dict().items()
+            }
         )
     save_file(weights, str(tmp / "weights.safetensors"))
     optimizer_tensors: dict[str, torch.Tensor] = {"rng.torch": torch.get_rng_state()}

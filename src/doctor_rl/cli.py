@@ -220,6 +220,9 @@ def train(
     value_design: Annotated[str | None, typer.Option(help="causal, paper or iql.")] = None,
     bf16: Annotated[bool | None, typer.Option("--bf16/--no-bf16", help="bf16 autocast.")] = None,
     threads: Annotated[int | None, typer.Option(help="torch threads.")] = None,
+    device: Annotated[
+        str | None, typer.Option(help="torch device, e.g. cuda (default cpu).")
+    ] = None,
     resume: Annotated[bool, typer.Option("--resume", help="Continue the run in --out.")] = False,
     quiet: Annotated[bool, typer.Option("--quiet", help="No progress bar.")] = False,
 ) -> None:
@@ -242,6 +245,7 @@ def train(
             ("value_design", value_design),
             ("bf16", bf16),
             ("threads", threads),
+            ("device", device),
         ):
             if value is not None:
                 overrides[key] = value

@@ -64,6 +64,7 @@ class TrainConfig:
     state_std_floor: float = 1e-3  # lower bound on the state std used for z-scoring
     bf16: bool = True  # bf16 autocast on CPU (1.5–2× faster at width 512 here)
     threads: int | None = None  # torch threads; None: torch's default
+    device: str = "cpu"  # torch device; bit-identical resume is only promised on CPU
     seed: int = 0  # seeds the sampler, masks, initialisation and dropout
     checkpoint_every: int = 1000  # steps between checkpoints (and one at the end)
     log_every: int = 50  # steps between CSV / TensorBoard rows

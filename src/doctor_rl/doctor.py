@@ -103,7 +103,9 @@ class Doctor(nn.Module):
         repeats = returns.shape[0] // states.shape[0]
         if self.design == "paper":
             if recon_latents is None:
-                visible = torch.from_numpy(inference_view(self.transformer.context, position))
+                visible = torch.from_numpy(inference_view(self.transformer.context, position)).to(
+                    states.device
+                )
                 recon_latents = self.transformer(
                     returns,
                     states.repeat_interleave(repeats, 0),

@@ -83,7 +83,9 @@ class ReturnConditionedHistory:
     def _record_action(self, actions: np.ndarray) -> None:
         self.actions.append(actions.astype(np.float32))
 
-    def window(self) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor, int]:
+    def window(
+        self, device: torch.device | str = "cpu"
+    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor, int]:
         """(returns, normalised states, actions, timesteps) windows (E, K, ·) and p."""
         k, e = self.context, self.num_envs
         p = min(self.t, k - 1)
@@ -102,10 +104,10 @@ class ReturnConditionedHistory:
         valid[:, : p + 1] = 1.0
         normed = self.norm.states(torch.from_numpy(states)) * valid
         return (
-            torch.from_numpy(returns),
-            normed,
-            torch.from_numpy(actions),
-            torch.from_numpy(timesteps),
+            torch.from_numpy(returns).to(device),
+            normed.to(device),
+            torch.from_numpy(actions).to(device),
+            torch.from_numpy(timesteps).to(device),
             p,
         )
 
@@ -151,7 +153,8 @@ class BatchedDoctorPolicy(ReturnConditionedHistory):
     def act(self, observations: np.ndarray) -> np.ndarray:
         """Actions (E, act_dim) for the current observations (E, obs_dim)."""
         self._record_state(observations)
-        returns, states, actions, timesteps, p = self.window()
+        device = next(self.doctor.parameters()).device
+        returns, states, actions, timesteps, p = self.window(device)
         e, n, k = self.num_envs, self.config.num_candidates, self.context
         target = self.current_targets
         if n == 1:
@@ -159,7 +162,7 @@ class BatchedDoctorPolicy(ReturnConditionedHistory):
         else:
             delta = self.config.delta(self.norm)
             candidates = target[:, None] + self.rng.uniform(-delta, delta, size=(e, n))
-        visible = torch.from_numpy(inference_view(k, p))
+        visible = torch.from_numpy(inference_view(k, p)).to(device)
 
         def repeat(x: torch.Tensor) -> torch.Tensor:
             return x.repeat_interleave(n, dim=0)
@@ -167,8 +170,8 @@ class BatchedDoctorPolicy(ReturnConditionedHistory):
         candidate_returns = repeat(returns)
         candidate_returns[:, p] = torch.from_numpy(
             candidates.reshape(-1) / self.norm.return_scale
-        ).float()
-        with torch.autocast("cpu", dtype=torch.bfloat16, enabled=self.config.bf16):
+        ).to(device, torch.float32)
+        with torch.autocast(device.type, dtype=torch.bfloat16, enabled=self.config.bf16):
             model = self.doctor.transformer
             recon = model(
                 candidate_returns, repeat(states), repeat(actions), repeat(timesteps), visible
@@ -183,12 +186,12 @@ class BatchedDoctorPolicy(ReturnConditionedHistory):
                 candidate_actions,
                 recon_latents=recon["latents"],
             ).float()
-        q = q_normed.view(e, n).numpy().astype(np.float64) * self.norm.return_scale
+        q = q_normed.view(e, n).cpu().numpy().astype(np.float64) * self.norm.return_scale
         if self.config.mode == "alignment":
             chosen = np.abs(q - target[:, None]).argmin(axis=1)
         else:
             chosen = q.argmax(axis=1)
-        picked: np.ndarray = candidate_actions.view(e, n, -1)[np.arange(e), chosen].numpy()
+        picked: np.ndarray = candidate_actions.view(e, n, -1)[np.arange(e), chosen].cpu().numpy()
         self.last_q = q[np.arange(e), chosen]
         self.last_candidates = {"returns": candidates, "q": q, "chosen": chosen}
         self._record_action(picked)

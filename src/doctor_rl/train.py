@@ -68,16 +68,20 @@ def build_model(
     return doctor, target, optimizers
 
 
-def batch_to_tensors(batch: dict[str, np.ndarray], norm: Normalization) -> dict[str, torch.Tensor]:
-    mask = torch.from_numpy(batch["mask"])
-    states = norm.states(torch.from_numpy(batch["observations"])) * mask.unsqueeze(-1)
+def batch_to_tensors(
+    batch: dict[str, np.ndarray], norm: Normalization, device: torch.device | str = "cpu"
+) -> dict[str, torch.Tensor]:
+    def tensor(key: str) -> torch.Tensor:
+        return torch.from_numpy(batch[key]).to(device, non_blocking=True)
+
+    mask = tensor("mask")
     return {
-        "states": states,
-        "actions": torch.from_numpy(batch["actions"]),
-        "returns_to_go": torch.from_numpy(batch["returns_to_go"]) / norm.return_scale,
-        "rewards": torch.from_numpy(batch["rewards"]) / norm.return_scale,
-        "terminations": torch.from_numpy(batch["terminations"]),
-        "timesteps": torch.from_numpy(batch["timesteps"]),
+        "states": norm.states(tensor("observations")) * mask.unsqueeze(-1),
+        "actions": tensor("actions"),
+        "returns_to_go": tensor("returns_to_go") / norm.return_scale,
+        "rewards": tensor("rewards") / norm.return_scale,
+        "terminations": tensor("terminations"),
+        "timesteps": tensor("timesteps"),
         "mask": mask,
     }
 
@@ -110,9 +114,13 @@ class Trainer:
             dataset, self.context, seed=config.seed, return_discount=config.discount
         )
         self.mask_rng = np.random.default_rng([config.seed, 1])
+        self.device = torch.device(config.device)
         self.model, self.target, self.optimizers = build_model(
             config, dataset.obs_dim, dataset.act_dim, self.context
         )
+        self.model.to(self.device)
+        if self.target is not None:
+            self.target.to(self.device)
         self.step = 0
 
     # ------------------------------------------------------------------ run folder
@@ -196,14 +204,16 @@ class Trainer:
         lr = learning_rate(config, self.step)
         for group in self.optimizers["transformer"].param_groups:
             group["lr"] = lr
-        batch = batch_to_tensors(self.sampler.sample(config.batch_size), self.normalization)
+        batch = batch_to_tensors(
+            self.sampler.sample(config.batch_size), self.normalization, self.device
+        )
         visible = torch.from_numpy(
             sample_training_mask(
                 self.mask_rng, self.context, config.mask_ratios, config.inference_mask_prob
             )
-        )
+        ).to(self.device)
         self.model.train()
-        with torch.autocast("cpu", dtype=torch.bfloat16, enabled=config.bf16):
+        with torch.autocast(self.device.type, dtype=torch.bfloat16, enabled=config.bf16):
             if isinstance(self.model, Doctor):
                 assert self.target is not None
                 losses = joint_loss(self.model, self.target, batch, visible, config, self.expectile)

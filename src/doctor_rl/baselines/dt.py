@@ -108,7 +108,7 @@ class BatchedDTPolicy(ReturnConditionedHistory):
     @torch.no_grad()
     def act(self, observations: np.ndarray) -> np.ndarray:
         self._record_state(observations)
-        returns, states, actions, timesteps, p = self.window()
-        predicted: np.ndarray = self.model(returns, states, actions, timesteps)[:, p].numpy()
+        returns, states, actions, timesteps, p = self.window(next(self.model.parameters()).device)
+        predicted: np.ndarray = self.model(returns, states, actions, timesteps)[:, p].cpu().numpy()
         self._record_action(predicted)
         return predicted
