@@ -21,6 +21,7 @@ import tempfile
 import time
 from pathlib import Path
 
+from doctor_rl.files import write_json
 from doctor_rl.provenance import code_version, package_versions
 from doctor_rl.tasks import get_task
 
@@ -102,9 +103,7 @@ def main() -> None:
     previous = json.loads(OUT.read_text())["rows"] if OUT.exists() else []
     kept = [r for r in previous if r["task"] not in args.tasks]
     payload["rows"] = kept + rows
-    tmp = OUT.with_suffix(".json.tmp")
-    tmp.write_text(json.dumps(payload, indent=2) + "\n")
-    os.replace(tmp, OUT)
+    write_json(OUT, payload)
     print(f"wrote {OUT}")
 
 

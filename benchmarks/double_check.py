@@ -23,6 +23,7 @@ from _perf import RESULTS, MatmulShapes, bf16_floor_seconds, machine, timed, wri
 from doctor_rl.config import ModelConfig
 from doctor_rl.doctor import Doctor, Normalization
 from doctor_rl.double_check import BatchedDoctorPolicy, DoubleCheckConfig
+from doctor_rl.files import write_json
 from doctor_rl.provenance import code_version
 
 
@@ -97,7 +98,7 @@ def main() -> None:
         "code_version": code_version(),
         "rows": rows,
     }
-    (RESULTS / "perf_double_check.json").write_text(json.dumps(payload, indent=2) + "\n")
+    write_json(RESULTS / "perf_double_check.json", payload)
     write_report()
 
 

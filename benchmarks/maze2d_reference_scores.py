@@ -9,12 +9,11 @@ same numbers (a test checks they agree).
 from __future__ import annotations
 
 import argparse
-import json
-import os
 import time
 from pathlib import Path
 
 from doctor_rl.data.maze2d import reference_returns
+from doctor_rl.files import write_json
 from doctor_rl.provenance import code_version, package_versions
 from doctor_rl.tasks import task_names
 
@@ -49,9 +48,7 @@ def main() -> None:
         "package_versions": package_versions(),
         "results": results,
     }
-    tmp = OUT.with_suffix(".json.tmp")
-    tmp.write_text(json.dumps(payload, indent=2) + "\n")
-    os.replace(tmp, OUT)
+    write_json(OUT, payload)
     print(f"wrote {OUT}")
 
 

@@ -22,6 +22,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from _perf import RESULTS, MatmulShapes, bf16_floor_seconds, machine, timed, write_report
 from doctor_rl.config import preset
 from doctor_rl.data.dataset import Episode, EpisodeDataset
+from doctor_rl.files import write_json
 from doctor_rl.provenance import code_version
 from doctor_rl.tasks import get_task
 from doctor_rl.train import Trainer
@@ -94,7 +95,7 @@ def main() -> None:
         "note": "mask = inference view at a random position (the costliest: most tokens visible)",
         "rows": rows,
     }
-    (RESULTS / "perf_train_step.json").write_text(json.dumps(payload, indent=2) + "\n")
+    write_json(RESULTS / "perf_train_step.json", payload)
     write_report()
 
 

@@ -15,7 +15,6 @@ an interrupted save never leaves a half-written checkpoint in use.
 from __future__ import annotations
 
 import json
-import os
 import shutil
 from collections.abc import Mapping
 from pathlib import Path
@@ -26,17 +25,9 @@ from safetensors.torch import load_file, save_file
 from torch import nn
 from torch.optim import Optimizer
 
+from doctor_rl.files import write_json, write_text_atomic
+
 LATEST = "LATEST"
-
-
-def _write_text_atomic(path: Path, text: str) -> None:
-    tmp = path.with_name(f".{path.name}.tmp")
-    tmp.write_text(text)
-    os.replace(tmp, path)
-
-
-def write_json(path: Path, payload: dict[str, Any]) -> None:
-    _write_text_atomic(path, json.dumps(payload, indent=2) + "\n")
 
 
 def _optimizer_tensors(
@@ -107,7 +98,7 @@ def save_checkpoint(
     if folder.exists():
         shutil.rmtree(folder)
     tmp.rename(folder)
-    _write_text_atomic(run_dir / "checkpoints" / LATEST, folder.name + "\n")
+    write_text_atomic(run_dir / "checkpoints" / LATEST, folder.name + "\n")
     return folder
 
 

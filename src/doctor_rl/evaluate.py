@@ -17,9 +17,9 @@ from typing import Any
 import numpy as np
 
 from doctor_rl.agent import Agent
-from doctor_rl.checkpoint import write_json
 from doctor_rl.double_check import BatchedDoctorPolicy, DoubleCheckConfig
 from doctor_rl.envs import make_env
+from doctor_rl.files import write_json
 from doctor_rl.provenance import code_version
 from doctor_rl.tasks import LOCAL_LABEL
 

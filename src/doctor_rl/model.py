@@ -33,7 +33,8 @@ def token_index(step: int | Tensor, modality: int) -> int | Tensor:
     return NUM_MODALITIES * step + modality
 
 
-def _blocks(config: ModelConfig, layers: int) -> nn.TransformerEncoder:
+def transformer_blocks(config: ModelConfig, layers: int) -> nn.TransformerEncoder:
+    """Pre-norm transformer blocks (GELU, 4× MLP) at the config's width, heads and dropout."""
     layer = nn.TransformerEncoderLayer(
         d_model=config.width,
         nhead=config.heads,
@@ -75,11 +76,11 @@ class MaskedTrajectoryModel(nn.Module):
         self.timestep_embedding = (
             nn.Embedding(config.max_timestep + 1, width) if config.timestep_embedding else None
         )
-        self.encoder = _blocks(config, config.encoder_layers)
+        self.encoder = transformer_blocks(config, config.encoder_layers)
         self.encoder_norm = nn.LayerNorm(width)
         self.mask_token = nn.Parameter(torch.zeros(width))
         self.decoder_embedding = nn.Parameter(torch.zeros(NUM_MODALITIES * context, width))
-        self.decoder = _blocks(config, config.decoder_layers)
+        self.decoder = transformer_blocks(config, config.decoder_layers)
         self.decoder_norm = nn.LayerNorm(width)
         self.return_head = DecodingHead(width, 1)
         self.state_head = DecodingHead(width, obs_dim)

@@ -19,11 +19,12 @@ import numpy as np
 import torch
 
 from doctor_rl.baselines.dt import DecisionTransformer, dt_loss
-from doctor_rl.checkpoint import latest_checkpoint, load_checkpoint, save_checkpoint, write_json
+from doctor_rl.checkpoint import latest_checkpoint, load_checkpoint, save_checkpoint
 from doctor_rl.config import TrainConfig
 from doctor_rl.data.dataset import EpisodeDataset
 from doctor_rl.data.sampler import WindowSampler
 from doctor_rl.doctor import Doctor, Normalization, ema_update, joint_loss
+from doctor_rl.files import write_json
 from doctor_rl.model import sample_training_mask
 from doctor_rl.provenance import code_version, package_versions
 

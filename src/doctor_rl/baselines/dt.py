@@ -16,7 +16,7 @@ from torch import Tensor, nn
 from doctor_rl.config import ModelConfig
 from doctor_rl.doctor import Normalization
 from doctor_rl.double_check import ReturnConditionedHistory
-from doctor_rl.model import NUM_MODALITIES, STATE
+from doctor_rl.model import NUM_MODALITIES, STATE, transformer_blocks
 
 
 class DecisionTransformer(nn.Module):
@@ -30,18 +30,8 @@ class DecisionTransformer(nn.Module):
         self.timestep_embedding = nn.Embedding(config.max_timestep + 1, width)
         nn.init.normal_(self.timestep_embedding.weight, std=0.02)
         self.embed_norm = nn.LayerNorm(width)
-        layer = nn.TransformerEncoderLayer(
-            d_model=width,
-            nhead=config.heads,
-            dim_feedforward=4 * width,
-            dropout=config.dropout,
-            activation="gelu",
-            batch_first=True,
-            norm_first=True,
-        )
         # As many blocks as Doctor's encoder and decoder together: the same capacity.
-        layers = config.encoder_layers + config.decoder_layers
-        self.blocks = nn.TransformerEncoder(layer, num_layers=layers, enable_nested_tensor=False)
+        self.blocks = transformer_blocks(config, config.encoder_layers + config.decoder_layers)
         self.final_norm = nn.LayerNorm(width)
         self.action_head = nn.Linear(width, act_dim)
         length = NUM_MODALITIES * context

@@ -26,9 +26,10 @@ from typing import Any
 
 import numpy as np
 
-from doctor_rl.checkpoint import latest_checkpoint, write_json
+from doctor_rl.checkpoint import latest_checkpoint
 from doctor_rl.config import Method, preset
 from doctor_rl.experiments.metrics import alignment_metrics
+from doctor_rl.files import write_json
 from doctor_rl.provenance import code_version
 
 

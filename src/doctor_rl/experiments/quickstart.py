@@ -16,9 +16,10 @@ from typing import Any
 
 import numpy as np
 
-from doctor_rl.checkpoint import latest_checkpoint, write_json
+from doctor_rl.checkpoint import latest_checkpoint
 from doctor_rl.config import preset
 from doctor_rl.double_check import DoubleCheckConfig
+from doctor_rl.files import write_json
 from doctor_rl.provenance import code_version
 
 TASK = "maze2d-umaze"
