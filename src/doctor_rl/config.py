@@ -13,6 +13,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Literal
 
+from doctor_rl.files import write_json
 from doctor_rl.tasks import Family, get_task
 
 Method = Literal["doctor", "mtm", "dt"]
@@ -94,7 +95,7 @@ class TrainConfig:
         return cls(model=model, **data)
 
     def save(self, path: Path) -> None:
-        path.write_text(json.dumps(self.to_dict(), indent=2) + "\n")
+        write_json(path, self.to_dict())
 
     @classmethod
     def load(cls, path: Path) -> TrainConfig:

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import copy
 import csv
+import json
 import math
 import time
 from pathlib import Path
@@ -150,8 +151,8 @@ class Trainer:
                     f"{self.run_dir}/config.json differs from this run's config; resume with the "
                     "same config (only --steps may change)"
                 )
-            recorded = (self.run_dir / "dataset.json").read_text()
-            if dataset_record["content_hash"] not in recorded:
+            recorded = json.loads((self.run_dir / "dataset.json").read_text())["content_hash"]
+            if dataset_record["content_hash"] != recorded:
                 raise ValueError(
                     f"{self.run_dir} was trained on another dataset (content hash differs)"
                 )
