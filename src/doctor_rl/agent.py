@@ -72,7 +72,7 @@ class Agent:
         ref = self.task.reference()
         return ref.min_score + target_score / 100.0 * (ref.max_score - ref.min_score)
 
-    def _targets(self, target_return: float | None, target_score: float | None) -> float:
+    def resolve_target(self, target_return: float | None, target_score: float | None) -> float:
         if (target_return is None) == (target_score is None):
             raise ValueError("give exactly one of target_return and target_score")
         return target_return if target_return is not None else self.target_from_score(target_score)  # type: ignore[arg-type]
@@ -106,7 +106,7 @@ class Agent:
         """A single-environment policy aiming at ``target_return`` (or a normalised
         ``target_score``); keyword arguments set :class:`DoubleCheckConfig` fields."""
         config = replace(DoubleCheckConfig(), **double_check)
-        target = self._targets(target_return, target_score)
+        target = self.resolve_target(target_return, target_score)
         return DoctorPolicy(self.batched_policy(np.array([target]), config, seed))
 
 

@@ -291,7 +291,7 @@ def eval_command(
     if mode not in ("alignment", "max"):
         raise ValueError(f"--mode must be alignment or max, got {mode}")
     agent = load(run)
-    target = agent._targets(target_return, target_score)
+    target = agent.resolve_target(target_return, target_score)
     check = DoubleCheckConfig(num_candidates=num_candidates, mode=mode, return_window=return_window)  # type: ignore[arg-type]
     result = evaluate(
         agent, target, episodes=episodes, seed=seed, double_check=check, progress=not quiet
@@ -365,6 +365,9 @@ def experiment_alignment(
     num_candidates: Annotated[
         str, typer.Option(help="E4: Doctor's N values, e.g. 2,5,10,100,300.")
     ] = "64",
+    return_window_fraction: Annotated[
+        float, typer.Option(help="Doctor's δ as a fraction of the data's max return.")
+    ] = 0.05,
     episodes: Annotated[int, typer.Option()] = 10,
     discount: Annotated[float, typer.Option(help="γ of every method's return tokens.")] = 1.0,
     steps: Annotated[int | None, typer.Option(help="Override the preset's step count.")] = None,
@@ -392,6 +395,7 @@ def experiment_alignment(
         target_max_factor=target_max_factor,
         remove_top=[v / 100 for v in _floats(remove_top) or [0.0]],
         num_candidates=[int(v) for v in _floats(num_candidates) or [64]],
+        return_window_fraction=return_window_fraction,
         episodes=episodes,
         discount=discount,
         progress=not quiet,

@@ -57,6 +57,7 @@ def run_alignment(
     target_max_factor: float = 1.5,
     remove_top: Sequence[float] = (0.0,),
     num_candidates: Sequence[int] = (64,),
+    return_window_fraction: float = 0.05,
     episodes: int = 10,
     discount: float = 1.0,
     progress: bool = True,
@@ -102,10 +103,17 @@ def run_alignment(
                         _train_or_reuse(config, run_dir, data, progress), 1
                     )
                     agent = load(run_dir)
-                    check = replace(DoubleCheckConfig(), num_candidates=n)
+                    check = replace(
+                        DoubleCheckConfig(),
+                        num_candidates=n,
+                        return_window_fraction=return_window_fraction,
+                    )
+                    # δ only matters to the double check (N > 1): name the cache by it then.
+                    delta_tag = f"_delta{return_window_fraction:g}" if n > 1 else ""
                     means = []
                     for target in grid:
-                        eval_path = run_dir / "eval" / f"align_N{n}_target{target:.4f}.json"
+                        name = f"align_N{n}{delta_tag}_target{target:.4f}.json"
+                        eval_path = run_dir / "eval" / name
                         if eval_path.exists():
                             payload = json.loads(eval_path.read_text())
                         else:
@@ -159,6 +167,7 @@ def run_alignment(
         "episodes": episodes,
         "remove_top": list(remove_top),
         "num_candidates": list(num_candidates),
+        "return_window_fraction": return_window_fraction,
         "base_dataset_hash": base.content_hash(),
         "base_dataset_source": base.source,
         "command": command,
@@ -184,7 +193,9 @@ def format_report(summary: dict[str, Any]) -> str:
         "",
         f"Command: `{summary['command']}`  ",
         f"Preset {summary['preset']}, γ = {summary['discount']}, seeds {summary['seeds']}, "
-        f"{summary['episodes']} episodes per target, code {summary['code_version']}, "
+        f"{summary['episodes']} episodes per target, "
+        f"δ = {summary.get('return_window_fraction', 0.05):g} × data max (Doctor), "
+        f"code {summary['code_version']}, "
         f"wall {summary['wall_s']} s.  ",
         f"Dataset: {summary['base_dataset_source']}, sha256 {summary['base_dataset_hash'][:16]}…",
         "",
