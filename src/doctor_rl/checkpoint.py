@@ -30,7 +30,7 @@ from doctor_rl.files import write_json, write_text_atomic
 LATEST = "LATEST"
 
 
-def _optimizer_tensors(
+def optimizer_tensors(
     name: str, optimizer: Optimizer
 ) -> tuple[dict[str, torch.Tensor], dict[str, Any]]:
     state = optimizer.state_dict()
@@ -45,7 +45,7 @@ def _optimizer_tensors(
     return tensors, {"param_groups": state["param_groups"], "scalars": scalars}
 
 
-def _restore_optimizer(
+def restore_optimizer(
     name: str, optimizer: Optimizer, tensors: dict[str, torch.Tensor], meta: dict[str, Any]
 ) -> None:
     state: dict[int, dict[str, Any]] = {}
@@ -87,13 +87,13 @@ def save_checkpoint(
             }
         )
     save_file(weights, str(tmp / "weights.safetensors"))
-    optimizer_tensors: dict[str, torch.Tensor] = {"rng.torch": torch.get_rng_state()}
+    saved: dict[str, torch.Tensor] = {"rng.torch": torch.get_rng_state()}
     optimizer_meta: dict[str, Any] = {}
     for name, optimizer in optimizers.items():
-        tensors, meta = _optimizer_tensors(name, optimizer)
-        optimizer_tensors.update(tensors)
+        tensors, meta = optimizer_tensors(name, optimizer)
+        saved.update(tensors)
         optimizer_meta[name] = meta
-    save_file(optimizer_tensors, str(tmp / "optimizer.safetensors"))
+    save_file(saved, str(tmp / "optimizer.safetensors"))
     write_json(tmp / "state.json", {"step": step, "optimizers": optimizer_meta, **state})
     if folder.exists():
         shutil.rmtree(folder)
@@ -131,6 +131,6 @@ def load_checkpoint(
     state: dict[str, Any] = json.loads((folder / "state.json").read_text())
     tensors = load_file(str(folder / "optimizer.safetensors"))
     for name, optimizer in optimizers.items():
-        _restore_optimizer(name, optimizer, tensors, state["optimizers"][name])
+        restore_optimizer(name, optimizer, tensors, state["optimizers"][name])
     torch.set_rng_state(tensors["rng.torch"])
     return state

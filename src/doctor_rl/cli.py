@@ -71,15 +71,39 @@ def data_build(
     seed: Annotated[int, typer.Option(help="Seed of the environment and of all noise.")] = 0,
     force: Annotated[bool, typer.Option("--force", help="Replace an existing dataset.")] = False,
     quiet: Annotated[bool, typer.Option("--quiet", help="No progress bar.")] = False,
+    policy_steps: Annotated[
+        int | None,
+        typer.Option(
+            help="Locomotion: env steps of behaviour-agent training (default: the robot's "
+            "recipe). A reduced budget trains in its own folder."
+        ),
+    ] = None,
+    checkpoint_every: Annotated[
+        int | None,
+        typer.Option(help="Locomotion: env steps between behaviour-agent checkpoints."),
+    ] = None,
 ) -> None:
-    """Build a D4RL-style dataset locally and write it to the Minari folder."""
+    """Build a D4RL-style dataset locally and write it to the Minari folder.
+
+    Locomotion builds train the robot's behaviour agent with Stable-Baselines3 first
+    (`pip install "doctor-rl[behaviour]"`), checkpointing as they go: re-running the same
+    command resumes."""
     from doctor_rl.data.build import build_dataset
     from doctor_rl.tasks import get_task
 
     resolved = get_task(task)
     total = steps or resolved.default_build_steps
     typer.echo(f"building {resolved.local_dataset_id}: {total} steps, seed {seed}", err=True)
-    result = build_dataset(task, steps=steps, seed=seed, overwrite=force, progress=not quiet)
+    result = build_dataset(
+        task,
+        steps=steps,
+        seed=seed,
+        overwrite=force,
+        progress=not quiet,
+        policy_steps=policy_steps,
+        checkpoint_every=checkpoint_every,
+        log=lambda message: typer.echo(message, err=True),
+    )
     stats = result.metadata["return_stats"]
     typer.echo(
         f"wrote {result.dataset_id} to {result.path} in {result.build_seconds:.1f} s: "

@@ -16,6 +16,7 @@ _TRACKED_PACKAGES = (
     "mujoco",
     "minari",
     "h5py",
+    "stable-baselines3",
 )
 
 

@@ -3,14 +3,16 @@
 from __future__ import annotations
 
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 from doctor_rl.data import minari_io
+from doctor_rl.data.behaviour import BEHAVIOUR_RECIPES, BehaviourTrainer, behaviour_dir
 from doctor_rl.data.dataset import EpisodeDataset
 from doctor_rl.provenance import code_version, package_versions
-from doctor_rl.tasks import LOCAL_LABEL, get_task
+from doctor_rl.tasks import LOCAL_LABEL, Task, get_task
 
 
 @dataclass(frozen=True)
@@ -30,14 +32,22 @@ def build_dataset(
     overwrite: bool = False,
     progress: bool = True,
     dataset_id: str | None = None,
+    policy_steps: int | None = None,
+    checkpoint_every: int | None = None,
+    log: Callable[[str], None] | None = None,
 ) -> BuildResult:
     """Build the task's dataset by its recipe and write it to the user's Minari folder
-    (as ``doctor-rl/<task>-v0`` unless ``dataset_id`` says otherwise)."""
+    (as ``doctor-rl/<task>-v0`` unless ``dataset_id`` says otherwise).
+
+    Locomotion builds train (or resume) the robot's behaviour agent first;
+    ``policy_steps`` / ``checkpoint_every`` shrink its budget for quick runs (the
+    behaviour folder then gets its own name, so a quick run never mixes with a full one).
+    """
     task = get_task(task_name)
-    if task.family != "maze2d":
+    if task.family == "adroit":
         raise NotImplementedError(
-            f"no local recipe for {task_name} yet: only Maze2D datasets can be built "
-            "(locomotion builds are planned; Adroit data must be loaded from Minari or D4RL)"
+            f"no local recipe for {task_name}: Adroit's cloned data needs human "
+            "demonstrations that no package ships; load Minari's D4RL/*/cloned-v2 or a D4RL HDF5"
         )
     dataset_id = dataset_id or task.local_dataset_id
     if minari_io.is_local(dataset_id) and not overwrite:
@@ -45,10 +55,20 @@ def build_dataset(
             f"{dataset_id} already exists at {minari_io.dataset_path(dataset_id)}; "
             "pass --force to rebuild it"
         )
-    from doctor_rl.data.maze2d import build_maze2d
-
     started = time.perf_counter()
-    dataset = build_maze2d(task_name, steps=steps, seed=seed, progress=progress)
+    if task.family == "maze2d":
+        from doctor_rl.data.maze2d import build_maze2d
+
+        dataset = build_maze2d(task_name, steps=steps, seed=seed, progress=progress)
+        description = (
+            f"{LOCAL_LABEL} {task.name}: D4RL's Maze2D recipe (waypoint controller, "
+            f"action noise σ={dataset.metadata['recipe']['action_noise_std']}) on "
+            f"{task.env_id}, {dataset.num_steps} steps, seed {seed}. Built by doctor-rl."
+        )
+    else:
+        dataset, description = _build_locomotion(
+            task, steps, seed, progress, policy_steps, checkpoint_every, log
+        )
     build_seconds = time.perf_counter() - started
     reference = task.reference()
     metadata: dict[str, Any] = {
@@ -71,12 +91,126 @@ def build_dataset(
         dataset,
         dataset_id,
         metadata,
-        description=(
-            f"{LOCAL_LABEL} {task.name}: D4RL's Maze2D recipe (waypoint controller, "
-            f"action noise σ={metadata['recipe']['action_noise_std']}) on {task.env_id}, "
-            f"{dataset.num_steps} steps, seed {seed}. Built by doctor-rl."
-        ),
+        description=description,
         ref_scores=(reference.min_score, reference.max_score),
         overwrite=overwrite,
     )
     return BuildResult(dataset_id, path, dataset, metadata, build_seconds)
+
+
+def behaviour_trainer(
+    robot: str,
+    seed: int,
+    policy_steps: int | None = None,
+    checkpoint_every: int | None = None,
+    progress: bool = True,
+) -> BehaviourTrainer:
+    """The behaviour agent a locomotion build uses; a reduced budget gets its own folder."""
+    recipe = BEHAVIOUR_RECIPES[robot]
+    folder = behaviour_dir(robot, seed)
+    if policy_steps is not None or checkpoint_every is not None:
+        recipe = recipe.with_budget(policy_steps, checkpoint_every)
+        folder = folder.with_name(
+            f"{folder.name}-budget{recipe.total_timesteps}-every{recipe.checkpoint_every}"
+        )
+    return BehaviourTrainer(recipe, seed, folder, progress=progress)
+
+
+def _build_locomotion(
+    task: Task,
+    steps: int | None,
+    seed: int,
+    progress: bool,
+    policy_steps: int | None,
+    checkpoint_every: int | None,
+    log: Callable[[str], None] | None,
+) -> tuple[EpisodeDataset, str]:
+    from doctor_rl.data.locomotion import build_locomotion, split_task
+
+    robot, kind = split_task(task)
+    trainer = None
+    if kind != "random":
+        trainer = behaviour_trainer(robot, seed, policy_steps, checkpoint_every, progress)
+    parts: dict[str, EpisodeDataset] = {}
+    if kind == "medium-expert":
+        assert trainer is not None
+        size = steps or task.default_build_steps or 2_000_000
+        for part in ("medium", "expert"):
+            parts[part] = _local_part(
+                f"{robot}-{part}",
+                size // 2,
+                seed,
+                trainer,
+                progress,
+                log,
+                policy_steps,
+                checkpoint_every,
+            )
+    dataset = build_locomotion(
+        task.name,
+        steps,
+        seed,
+        progress=progress,
+        recipe=None if trainer is None else trainer.recipe,
+        trainer=trainer,
+        log=log,
+        datasets=parts,
+    )
+    recipe = dataset.metadata["recipe"]
+    policy = recipe.get("policy")
+    who = policy if isinstance(policy, str) else f"a {policy['algorithm'].upper()} policy "
+    if isinstance(policy, dict):
+        who += f"(evaluation return {policy['eval_return_mean']:.0f})"
+    description = (
+        f"{LOCAL_LABEL} {task.name}: D4RL's {kind} recipe on {task.env_id} with "
+        f"Stable-Baselines3 behaviour policies; {who}; {dataset.num_steps} steps, seed {seed}. "
+        "Built by doctor-rl."
+    )
+    return dataset, description
+
+
+def _local_part(
+    name: str,
+    steps: int,
+    seed: int,
+    trainer: BehaviourTrainer,
+    progress: bool,
+    log: Callable[[str], None] | None,
+    policy_steps: int | None,
+    checkpoint_every: int | None,
+) -> EpisodeDataset:
+    """medium-expert's halves: the local medium / expert dataset when it was built from
+    the same behaviour folder, seed and size; otherwise built (and written) now."""
+    from doctor_rl.data.loaders import load_minari
+
+    part = get_task(name)
+    if minari_io.is_local(part.local_dataset_id):
+        found = load_minari(part.local_dataset_id)
+        recipe = found.metadata.get("doctor_rl", {}).get("recipe", {})
+        same = (
+            recipe.get("seed") == seed
+            and recipe.get("behaviour", {}).get("folder") == str(trainer.folder)
+            and found.num_steps == steps
+        )
+        if same:
+            return EpisodeDataset.from_episodes(
+                found.episodes(), source=name, metadata={"recipe": recipe}
+            )
+        from doctor_rl.data.locomotion import build_locomotion
+
+        # A differently made local dataset is left alone; collect this half in memory.
+        return build_locomotion(
+            name, steps, seed, progress=progress, recipe=trainer.recipe, trainer=trainer, log=log
+        )
+    result = build_dataset(
+        name,
+        steps,
+        seed,
+        progress=progress,
+        policy_steps=policy_steps,
+        checkpoint_every=checkpoint_every,
+        log=log,
+    )
+    return EpisodeDataset.from_episodes(
+        result.dataset.episodes(), source=name, metadata={"recipe": result.metadata["recipe"]}
+    )

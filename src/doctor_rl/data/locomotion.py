@@ -1,0 +1,277 @@
+"""D4RL's locomotion recipes, rebuilt on Gymnasium's v5 MuJoCo robots.
+
+D4RL's definitions (DATA.md), with the behaviour agent of
+:mod:`doctor_rl.data.behaviour`:
+
+- ``random``: a uniform random policy;
+- ``medium``: the first saved policy whose evaluation return reaches a third of the
+  expert's (:meth:`BehaviourTrainer.choose_medium`);
+- ``medium-replay``: every transition the learner collected up to and including that
+  checkpoint's chunk (its size is set by the training, not by ``--steps``);
+- ``expert``: the final policy;
+- ``medium-expert``: the ``medium`` dataset followed by the ``expert`` one.
+
+Policies act stochastically (actions sampled from the policy, as D4RL's SAC
+policies did and as their evaluation return is measured). Episodes end by the
+robot falling (a termination) or by Gymnasium's 1000-step limit (a truncation); the
+last episode is cut at the step budget and stored as truncated.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from typing import Any
+
+import numpy as np
+
+from doctor_rl.data.behaviour import (
+    BEHAVIOUR_RECIPES,
+    TRAIN_STEPS_PER_SECOND,
+    BehaviourRecipe,
+    BehaviourTrainer,
+)
+from doctor_rl.data.dataset import Episode, EpisodeDataset
+from doctor_rl.tasks import LOCAL_LABEL, Task, get_task
+
+KINDS = ("random", "medium", "medium-replay", "expert", "medium-expert")
+COLLECT_STEPS_PER_SECOND = 5000.0  # measured on the 2-core machine (DATA.md)
+COLLECT_ENVS = 16
+# Seed streams of the collections, so that no two datasets share environment seeds.
+_STREAM = {"medium": 1, "expert": 2, "random": 3}
+
+ActBatch = Callable[[np.ndarray], np.ndarray]
+
+
+def split_task(task: Task) -> tuple[str, str]:
+    robot, _, kind = task.name.partition("-")
+    if task.family != "locomotion" or kind not in KINDS:
+        raise ValueError(f"{task.name} is not a locomotion task")
+    return robot, kind
+
+
+def collect(
+    act: ActBatch | None,
+    env_id: str,
+    steps: int,
+    seed: int,
+    *,
+    num_envs: int = COLLECT_ENVS,
+    progress: str | None = None,
+) -> list[Episode]:
+    """Exactly ``steps`` transitions from ``num_envs`` environments stepped in lockstep.
+
+    ``act(obs_batch)`` gives one action per env; ``None`` means uniform random
+    actions (each env's action space seeded). Env ``i`` is reset first with seed
+    ``seed · 1000 + i`` and then continues its own random stream. Episodes are kept in
+    the order they finish; the last one is cut at ``steps`` and marked truncated."""
+    import gymnasium as gym
+
+    envs = [gym.make(env_id) for _ in range(num_envs)]
+    for i, env in enumerate(envs):
+        env.action_space.seed(seed * 1000 + i)
+    obs = np.stack([env.reset(seed=seed * 1000 + i)[0] for i, env in enumerate(envs)]).astype(
+        np.float32
+    )
+    running: list[dict[str, list[Any]]] = [{"obs": [], "act": [], "rew": []} for _ in envs]
+    episodes: list[Episode] = []
+    total = 0
+    bar = None
+    if progress:
+        from tqdm.auto import tqdm
+
+        bar = tqdm(total=steps, desc=progress, unit="step", unit_scale=True, mininterval=0.5)
+    try:
+        while total < steps:
+            if act is None:
+                actions = np.stack([env.action_space.sample() for env in envs])
+            else:
+                actions = act(obs)
+            for i, env in enumerate(envs):
+                action = np.asarray(actions[i], dtype=np.float32)
+                next_obs, reward, terminated, truncated, _ = env.step(action)
+                buffer = running[i]
+                buffer["obs"].append(obs[i].copy())
+                buffer["act"].append(action)
+                buffer["rew"].append(float(reward))
+                if terminated or truncated:
+                    episode = _episode(buffer, next_obs, terminated=bool(terminated))
+                    kept = min(len(episode), steps - total)
+                    if kept:
+                        episodes.append(_cut(episode, kept))
+                        total += kept
+                        if bar is not None:
+                            bar.update(kept)
+                    running[i] = {"obs": [], "act": [], "rew": []}
+                    next_obs, _ = env.reset()
+                obs[i] = next_obs
+    finally:
+        if bar is not None:
+            bar.close()
+        for env in envs:
+            env.close()
+    return episodes
+
+
+def _episode(buffer: dict[str, list[Any]], final_obs: np.ndarray, *, terminated: bool) -> Episode:
+    n = len(buffer["rew"])
+    terminations = np.zeros(n, dtype=np.bool_)
+    truncations = np.zeros(n, dtype=np.bool_)
+    (terminations if terminated else truncations)[-1] = True
+    return Episode(
+        observations=np.stack(buffer["obs"]).astype(np.float32),
+        actions=np.stack(buffer["act"]).astype(np.float32),
+        rewards=np.asarray(buffer["rew"], dtype=np.float32),
+        terminations=terminations,
+        truncations=truncations,
+        final_observation=np.asarray(final_obs, dtype=np.float32),
+    )
+
+
+def _cut(episode: Episode, length: int) -> Episode:
+    """The first ``length`` steps; a cut episode ends truncated."""
+    if length == len(episode):
+        return episode
+    truncations = np.zeros(length, dtype=np.bool_)
+    truncations[-1] = True
+    return Episode(
+        observations=episode.observations[:length],
+        actions=episode.actions[:length],
+        rewards=episode.rewards[:length],
+        terminations=np.zeros(length, dtype=np.bool_),
+        truncations=truncations,
+        final_observation=episode.observations[length]
+        if length < len(episode)
+        else episode.final_observation,
+    )
+
+
+def estimated_seconds(recipe: BehaviourRecipe, trainer: BehaviourTrainer, steps: int) -> float:
+    """Rough wall time of a build on the 2-core project machine."""
+    latest = trainer.latest_chunk()
+    done = 0 if latest is None else latest + 1
+    remaining = max(0, recipe.num_chunks - done) * recipe.checkpoint_every
+    return remaining / TRAIN_STEPS_PER_SECOND[recipe.algorithm] + steps / COLLECT_STEPS_PER_SECOND
+
+
+def build_locomotion(
+    task_name: str,
+    steps: int | None = None,
+    seed: int = 0,
+    *,
+    progress: bool = True,
+    recipe: BehaviourRecipe | None = None,
+    trainer: BehaviourTrainer | None = None,
+    log: Callable[[str], None] | None = None,
+    datasets: dict[str, EpisodeDataset] | None = None,
+) -> EpisodeDataset:
+    """Build one locomotion dataset (training or resuming the behaviour agent first,
+    unless the kind is ``random``).
+
+    ``datasets`` may hold already built ``medium`` / ``expert`` datasets of the same
+    robot and seed, which ``medium-expert`` then reuses instead of collecting again."""
+    task = get_task(task_name)
+    robot, kind = split_task(task)
+    recipe = recipe or BEHAVIOUR_RECIPES[robot]
+    size = steps or task.default_build_steps or 1_000_000
+    say = log or (lambda message: None)
+    base: dict[str, Any] = {
+        "name": f"d4rl-locomotion-{kind}",
+        "env_id": task.env_id,
+        "kind": kind,
+        "seed": seed,
+        "steps_requested": size,
+        "label": LOCAL_LABEL,
+    }
+    if kind == "random":
+        say(f"{task.name}: {size} random steps (≈ {size / COLLECT_STEPS_PER_SECOND:.0f} s)")
+        episodes = collect(
+            None, task.env_id, size, seed * 100 + _STREAM["random"], progress=_desc(task, progress)
+        )
+        return EpisodeDataset.from_episodes(
+            episodes, source=task.name, metadata={"recipe": {**base, "policy": "uniform random"}}
+        )
+
+    trainer = trainer or BehaviourTrainer(recipe, seed, progress=progress)
+    if not trainer.finished:
+        estimate = estimated_seconds(recipe, trainer, 0 if kind == "medium-replay" else size)
+        say(
+            f"{task.name}: training the {robot} behaviour agent ({recipe.algorithm}, "
+            f"{recipe.num_chunks * recipe.checkpoint_every} env steps, checkpoints in "
+            f"{trainer.folder}); expected ≈ {estimate / 60:.0f} min on a 2-core machine; "
+            "re-run the same command to resume if interrupted"
+        )
+        trainer.train()
+    medium_chunk, expert_chunk = trainer.choose_medium()
+    evaluations = trainer.evaluations()
+    expert_return = evaluations[expert_chunk]["return_mean"]
+    base["behaviour"] = {
+        "folder": str(trainer.folder),
+        "recipe": recipe.to_json(),
+        "expert_chunk": expert_chunk,
+        "expert_return": expert_return,
+        "medium_chunk": medium_chunk,
+        "medium_return": evaluations[medium_chunk]["return_mean"],
+        "medium_rule": "first checkpoint whose evaluation return ≥ 1/3 of the expert's",
+        "evaluations": evaluations,
+    }
+    if kind == "medium-replay":
+        if steps is not None:
+            raise ValueError(
+                "medium-replay's size is the learner's data up to the medium policy: "
+                "--steps does not apply (shrink the behaviour training instead)"
+            )
+        episodes = trainer.learner_data(medium_chunk)
+        say(
+            f"{task.name}: the learner's {sum(len(e) for e in episodes)} steps "
+            f"of chunks 0…{medium_chunk}"
+        )
+        metadata = {
+            "recipe": {**base, "chunks": list(range(medium_chunk + 1)), "policy": "the learner"}
+        }
+        return EpisodeDataset.from_episodes(episodes, source=task.name, metadata=metadata)
+    if kind == "medium-expert":
+        halves = []
+        for part in ("medium", "expert"):
+            known = (datasets or {}).get(part)
+            if known is None:
+                known = build_locomotion(
+                    f"{robot}-{part}",
+                    steps=size // 2,
+                    seed=seed,
+                    progress=progress,
+                    recipe=recipe,
+                    trainer=trainer,
+                    log=log,
+                )
+            halves.append(known)
+        merged = EpisodeDataset.concatenate(halves)
+        parts = [h.metadata.get("recipe", {}) for h in halves]
+        return EpisodeDataset.from_episodes(
+            merged.episodes(),
+            source=task.name,
+            metadata={"recipe": {**base, "parts": parts, "policy": "medium then expert"}},
+        )
+    chunk = medium_chunk if kind == "medium" else expert_chunk
+    policy = trainer.policy(chunk)
+    say(
+        f"{task.name}: {size} steps of the chunk-{chunk} policy "
+        f"(evaluation return {policy.eval_return_mean:.0f}; "
+        f"≈ {size / COLLECT_STEPS_PER_SECOND:.0f} s)"
+    )
+    import torch
+
+    with torch.random.fork_rng():
+        torch.manual_seed(seed * 100 + _STREAM[kind])
+        episodes = collect(
+            policy.act,
+            task.env_id,
+            size,
+            seed * 100 + _STREAM[kind],
+            progress=_desc(task, progress),
+        )
+    metadata = {"recipe": {**base, "policy": policy.describe()}}
+    return EpisodeDataset.from_episodes(episodes, source=task.name, metadata=metadata)
+
+
+def _desc(task: Task, progress: bool) -> str | None:
+    return f"collect {task.name}" if progress else None
