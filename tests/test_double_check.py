@@ -16,7 +16,7 @@ from doctor_rl.config import preset
 from doctor_rl.data.dataset import EpisodeDataset
 from doctor_rl.double_check import DoubleCheckConfig
 from doctor_rl.envs import make_env
-from doctor_rl.evaluate import evaluate
+from doctor_rl.evaluate import evaluate, evaluate_targets
 from doctor_rl.train import Trainer
 
 
@@ -103,6 +103,20 @@ def test_evaluate_records_everything(agent: Agent, tmp_path: Path) -> None:
         agent, 3.0, episodes=2, seed=4, double_check=DoubleCheckConfig(num_candidates=3)
     )
     np.testing.assert_array_equal(result.returns, again.returns)  # seeded
+
+
+def test_several_targets_in_one_batch_match_one_at_a_time(agent: Agent) -> None:
+    """With a single candidate (no sampling) the batched evaluation of two targets gives
+    each target what its own evaluation gives: batching does not mix the targets."""
+    check = DoubleCheckConfig(num_candidates=1, bf16=False)
+    together = evaluate_targets(agent, [2.0, 30.0], episodes=2, seed=4, double_check=check)
+    assert [r.target_return for r in together] == [2.0, 30.0]
+    for result in together:
+        alone = evaluate(agent, result.target_return, episodes=2, seed=4, double_check=check)
+        assert result.returns.shape == (2,)
+        np.testing.assert_allclose(result.returns, alone.returns)
+        np.testing.assert_array_equal(result.lengths, alone.lengths)
+        assert result.payload["batched_targets"] == 2
 
 
 def test_cli_train_and_eval(minari_root: Path, tmp_path: Path) -> None:

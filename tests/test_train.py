@@ -50,6 +50,20 @@ def test_every_value_design_trains(tiny_maze: EpisodeDataset, tmp_path: Path, de
     assert any(not torch.equal(a, b) for a, b in zip(before, after, strict=True))
 
 
+def test_value_options_train_and_report_calibration(
+    tiny_maze: EpisodeDataset, tmp_path: Path
+) -> None:
+    trainer = _trainer(tiny_maze, tmp_path / "v", value_end="episode", value_mc_floor=True)
+    summary = trainer.train()
+    check = summary["value_check"]
+    assert check["steps"] > 0 and np.isfinite(check["mean_q_minus_return"])
+    assert -1.0 <= check["spearman"] <= 1.0
+    saved = json.loads((tmp_path / "v" / "train_summary.json").read_text())
+    assert saved["value_check"] == pytest.approx(check)
+    mtm = _trainer(tiny_maze, tmp_path / "m", method="mtm").train()
+    assert mtm["value_check"] == {}
+
+
 def test_resume_gives_identical_weights(tiny_maze: EpisodeDataset, tmp_path: Path) -> None:
     straight = _trainer(tiny_maze, tmp_path / "straight")
     straight.train()

@@ -2,7 +2,7 @@ from __future__ import annotations
 
 import torch
 
-from doctor_rl.value import expectile_loss, td_pairs
+from doctor_rl.value import ValueHead, expectile_loss, td_loss, td_pairs
 
 
 def test_expectile_loss_weights() -> None:
@@ -18,3 +18,33 @@ def test_td_pairs_respect_padding_and_terminals() -> None:
     bootstrap, terminal = td_pairs(mask, terminations)
     assert bootstrap.tolist() == [[True, True, False, False], [True, False, True, False]]
     assert terminal.tolist() == [[False, False, False, False], [False, True, False, False]]
+
+
+def _constant_head(value: float) -> ValueHead:
+    head = ValueHead("causal", width=4, act_dim=2, hidden=8)
+    with torch.no_grad():
+        for parameter in head.parameters():
+            parameter.zero_()
+        head.q1.net[2].bias.fill_(value)  # q ≡ value everywhere
+    return head
+
+
+def test_episode_ends_anchor_q_and_the_floor_lifts_targets() -> None:
+    """An episode end passed as a termination gets the reward alone as its target; the
+    Monte-Carlo floor lifts every target to at least the return-to-go."""
+    head, target = _constant_head(0.0), _constant_head(5.0)
+    latents = torch.zeros(1, 3, 4)
+    actions = torch.zeros(1, 3, 2)
+    rewards = torch.tensor([[1.0, 1.0, 2.0]])
+    mask = torch.ones(1, 3, dtype=torch.bool)
+    no_end = torch.zeros(1, 3, dtype=torch.bool)
+    end = torch.tensor([[False, False, True]])
+    common = (head, target, latents, latents, actions, rewards, mask)
+    # q ≡ 0, so the loss is ν · Σ target² / count over the steps that have a target.
+    plain = td_loss(*common, no_end, discount=1.0, expectile=0.5)
+    torch.testing.assert_close(plain["td"], torch.tensor(0.5 * (6.0**2 + 6.0**2) / 2))
+    anchored = td_loss(*common, end, discount=1.0, expectile=0.5)
+    torch.testing.assert_close(anchored["td"], torch.tensor(0.5 * (36 + 36 + 4) / 3))
+    floor = torch.tensor([[10.0, 0.0, 3.0]])
+    lifted = td_loss(*common, end, discount=1.0, expectile=0.5, floor=floor)
+    torch.testing.assert_close(lifted["td"], torch.tensor(0.5 * (100 + 36 + 9) / 3))

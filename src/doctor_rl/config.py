@@ -18,6 +18,7 @@ from doctor_rl.tasks import Family, get_task
 
 Method = Literal["doctor", "mtm", "dt"]
 ValueDesign = Literal["causal", "paper", "iql"]
+ValueEnd = Literal["episode", "termination"]
 SelectionMode = Literal["alignment", "max"]
 
 # Paper D.2: context length and expectile per task family.
@@ -60,6 +61,12 @@ class TrainConfig:
     td_weight: float = 1.0  # weight of the TD loss in Eq. 6
     target_ema: float = 0.005  # Polyak rate of the EMA target used for the bootstrap
     value_design: ValueDesign = "causal"  # see doctor_rl.value (METHOD.md §4)
+    # Where q's target is the reward alone: "episode" = every episode end of the data
+    # (the return token stops there too), "termination" = only true terminations.
+    value_end: ValueEnd = "termination"
+    # Lower-bound the TD target by the data's return-to-go (Monte-Carlo floor, as in
+    # MCAC, Wilcox et al. 2022): anchors q to returns the data shows are reachable.
+    value_mc_floor: bool = False
     mask_ratios: tuple[float, ...] = (0.6, 0.7, 0.8, 0.85, 0.9, 0.95, 1.0)  # paper D.1
     inference_mask_prob: float = 0.5  # share of batches masked like inference (MTM's AUTO_MASK)
     state_std_floor: float = 1e-3  # lower bound on the state std used for z-scoring

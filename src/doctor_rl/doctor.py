@@ -171,9 +171,10 @@ def joint_loss(
         actions,
         batch["rewards"],
         mask,
-        batch["terminations"],
+        batch["episode_ends"] if config.value_end == "episode" else batch["terminations"],
         config.discount,
         expectile,
+        floor=returns if config.value_mc_floor else None,
     )
     losses["td"] = td["td"]
     losses["q_mean"] = td["q_mean"].detach()
@@ -191,3 +192,29 @@ def ema_update(target: nn.Module, online: nn.Module, rate: float) -> None:
     """Polyak averaging ``θ̄ ← (1 − rate) θ̄ + rate θ``."""
     for t, o in zip(target.parameters(), online.parameters(), strict=True):
         t.lerp_(o, rate)
+
+
+@torch.no_grad()
+def value_calibration(
+    doctor: Doctor, batch: dict[str, Tensor], norm: Normalization
+) -> dict[str, float]:
+    """How q(s_t, a_t) of the data's own actions compares with the data's return-to-go,
+    over every valid step of a batch of windows (return units): Spearman's ρ, the mean
+    of q − R and of |q − R| divided by the dataset's return range. A diagnostic of the
+    value head (for ``paper``, q sees R itself, so it is not reported)."""
+    if doctor.design == "paper":
+        return {}
+    from doctor_rl.experiments.metrics import spearman
+
+    latents = doctor.value_inputs(None, batch["states"], batch["actions"], batch["timesteps"])
+    q = doctor.value_head.q(latents, batch["actions"]).float()
+    valid = batch["mask"]
+    q_values = (q[valid] * norm.return_scale).cpu().numpy().astype(np.float64)
+    returns = (batch["returns_to_go"][valid] * norm.return_scale).cpu().numpy().astype(np.float64)
+    span = max(norm.dataset_return_max - norm.dataset_return_min, 1e-9)
+    return {
+        "spearman": spearman(q_values, returns),
+        "mean_q_minus_return": float((q_values - returns).mean()),
+        "mean_abs_error_over_range": float(np.abs(q_values - returns).mean() / span),
+        "steps": float(valid.sum()),
+    }

@@ -10,6 +10,7 @@ return.
 from __future__ import annotations
 
 import time
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -55,27 +56,46 @@ def evaluate(
     double_check: DoubleCheckConfig | None = None,
     progress: bool = False,
 ) -> EvalResult:
+    """``episodes`` evaluation episodes aiming at ``target_return`` (env ``i`` seeded
+    ``seed + i``), stepped in lockstep with one model call per step."""
+    return evaluate_targets(agent, [target_return], episodes, seed, double_check, progress)[0]
+
+
+def evaluate_targets(
+    agent: Agent,
+    target_returns: Sequence[float],
+    episodes: int = 10,
+    seed: int = 0,
+    double_check: DoubleCheckConfig | None = None,
+    progress: bool = False,
+) -> list[EvalResult]:
+    """:func:`evaluate` for several targets at once: all ``len(targets) × episodes``
+    episodes run in one lockstep batch (one model call per step for all of them), each
+    target's episodes seeded as :func:`evaluate` seeds them. One result per target."""
     task = agent.task
     config = double_check or DoubleCheckConfig()
-    envs = [make_env(task) for _ in range(episodes)]
-    observations = np.stack([env.reset(seed=seed + i)[0] for i, env in enumerate(envs)])
+    targets = [float(t) for t in target_returns]
+    total = len(targets) * episodes
+    envs = [make_env(task) for _ in range(total)]
+    observations = np.stack([env.reset(seed=seed + i % episodes)[0] for i, env in enumerate(envs)])
     for i, env in enumerate(envs):
-        env.action_space.seed(seed + i)
-    policy = agent.batched_policy(np.full(episodes, target_return), config, seed)
-    returns = np.zeros(episodes)
-    discounted = np.zeros(episodes)  # Σ γ^t r_t: the units of the target return token
-    lengths = np.zeros(episodes, dtype=np.int64)
+        env.action_space.seed(seed + i % episodes)
+    policy = agent.batched_policy(np.repeat(targets, episodes), config, seed)
+    returns = np.zeros(total)
+    discounted = np.zeros(total)  # Σ γ^t r_t: the units of the target return token
+    lengths = np.zeros(total, dtype=np.int64)
     discount = agent.config.discount
-    active = np.ones(episodes, dtype=bool)
+    active = np.ones(total, dtype=bool)
     started = time.perf_counter()
     bar = None
     if progress:
         from tqdm.auto import tqdm
 
-        bar = tqdm(total=task.max_episode_steps, desc=f"eval R={target_return:g}", unit="step")
+        label = f"R={targets[0]:g}" if len(targets) == 1 else f"{len(targets)} targets"
+        bar = tqdm(total=task.max_episode_steps, desc=f"eval {label}", unit="step")
     while active.any():
         actions = policy.act(observations)
-        rewards = np.zeros(episodes)
+        rewards = np.zeros(total)
         for k in np.flatnonzero(active):
             obs, reward, terminated, truncated, _ = envs[k].step(actions[k])
             observations[k] = obs
@@ -94,6 +114,42 @@ def evaluate(
         env.close()
     wall = time.perf_counter() - started
     reference = task.reference()
+    results = []
+    for index, target in enumerate(targets):
+        part = slice(index * episodes, (index + 1) * episodes)
+        results.append(
+            _result(
+                agent,
+                policy,
+                target,
+                episodes,
+                seed,
+                returns[part],
+                discounted[part],
+                lengths[part],
+                (wall, int(lengths.sum())),
+                reference,
+                len(targets),
+            )
+        )
+    return results
+
+
+def _result(
+    agent: Agent,
+    policy: Any,
+    target_return: float,
+    episodes: int,
+    seed: int,
+    returns: np.ndarray,
+    discounted: np.ndarray,
+    lengths: np.ndarray,
+    timing: tuple[float, int],
+    reference: Any,
+    batched_targets: int,
+) -> EvalResult:
+    wall, batch_steps = timing
+    task = agent.task
     normalized = reference.normalize(returns)
     payload = {
         "task": task.name,
@@ -102,7 +158,7 @@ def evaluate(
         "seed": seed,
         "returns": returns.tolist(),
         "discounted_returns": discounted.tolist(),
-        "discount": discount,
+        "discount": agent.config.discount,
         "lengths": lengths.tolist(),
         "return_mean": float(returns.mean()),
         "return_std": float(returns.std()),
@@ -125,8 +181,9 @@ def evaluate(
         "checkpoint": str(agent.checkpoint),
         "config": agent.config.to_dict(),
         "code_version": code_version(),
-        "wall_s": round(wall, 2),
-        "env_steps_per_s": round(float(lengths.sum()) / max(wall, 1e-9), 1),
+        "batched_targets": batched_targets,
+        "wall_s": round(wall, 2),  # of the whole batch when several targets ran together
+        "env_steps_per_s": round(batch_steps / max(wall, 1e-9), 1),
     }
     if payload["label"] == LOCAL_LABEL:
         payload["note"] = "scores on locally built data: comparable inside doctor-rl only"

@@ -24,7 +24,7 @@ from doctor_rl.checkpoint import latest_checkpoint, load_checkpoint, save_checkp
 from doctor_rl.config import TrainConfig
 from doctor_rl.data.dataset import EpisodeDataset
 from doctor_rl.data.sampler import WindowSampler
-from doctor_rl.doctor import Doctor, Normalization, ema_update, joint_loss
+from doctor_rl.doctor import Doctor, Normalization, ema_update, joint_loss, value_calibration
 from doctor_rl.files import write_json
 from doctor_rl.model import sample_training_mask
 from doctor_rl.provenance import code_version, package_versions
@@ -83,6 +83,7 @@ def batch_to_tensors(
         "returns_to_go": tensor("returns_to_go") / norm.return_scale,
         "rewards": tensor("rewards") / norm.return_scale,
         "terminations": tensor("terminations"),
+        "episode_ends": tensor("episode_ends"),
         "timesteps": tensor("timesteps"),
         "mask": mask,
     }
@@ -290,9 +291,25 @@ class Trainer:
             "wall_s": round(time.perf_counter() - started, 2),
             "checkpoint": str(folder.relative_to(self.run_dir)),
             "final": last,
+            "value_check": self.value_check(),
         }
         write_json(self.run_dir / "train_summary.json", summary)
         return summary
+
+    def value_check(self, windows: int = 2048) -> dict[str, float]:
+        """:func:`value_calibration` on ``windows`` windows drawn by a sampler of their
+        own (the training sampler's RNG is not touched, so resume stays exact)."""
+        if not isinstance(self.model, Doctor) or self.config.method != "doctor":
+            return {}
+        sampler = WindowSampler(
+            self.dataset,
+            self.context,
+            seed=10_000 + self.config.seed,
+            return_discount=self.config.discount,
+        )
+        batch = batch_to_tensors(sampler.sample(windows), self.normalization, self.device)
+        self.model.eval()
+        return value_calibration(self.model, batch, self.normalization)
 
     def _progress_bar(self) -> Any:
         if not self.progress:

@@ -91,9 +91,12 @@ def td_loss(
     terminations: Tensor,
     discount: float,
     expectile: float,
+    floor: Tensor | None = None,
 ) -> dict[str, Tensor]:
     """Eq. 5 over a batch of windows; ``latents`` (B, K, width) from the online model,
-    ``target_latents`` from the EMA target (no gradient)."""
+    ``target_latents`` from the EMA target (no gradient). ``terminations`` marks the
+    steps whose target is their reward alone; ``floor`` (B, K), if given, lower-bounds
+    every target (the data's return-to-go: a Monte-Carlo floor)."""
     bootstrap, terminal = td_pairs(mask, terminations)
     used = bootstrap | terminal
     count = used.sum().clamp(min=1)
@@ -106,6 +109,8 @@ def td_loss(
         successor = torch.zeros_like(rewards)
         successor[:, :-1] = next_value[:, 1:].float()
         target = rewards + discount * successor * bootstrap
+        if floor is not None:
+            target = torch.maximum(target, floor.float())
     if head.design == "iql":
         assert head.q2 is not None
         detached = latents.detach()

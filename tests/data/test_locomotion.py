@@ -115,11 +115,12 @@ def test_builds_follow_d4rl_definitions(minari_root: Path) -> None:
     recipe = replay.metadata["recipe"]
     behaviour = recipe["behaviour"]
     medium_chunk, expert_chunk = behaviour["medium_chunk"], behaviour["expert_chunk"]
-    assert expert_chunk == 3
     evaluations = [row["return_mean"] for row in behaviour["evaluations"]]
-    # medium = the first checkpoint at ≥ 1/3 of the final (expert) policy's return
-    assert evaluations[medium_chunk] >= evaluations[-1] / 3
-    assert all(r < evaluations[-1] / 3 for r in evaluations[:medium_chunk])
+    assert len(evaluations) == 4
+    # expert = the best saved policy; medium = the first checkpoint at ≥ 1/3 of its return
+    assert evaluations[expert_chunk] == max(evaluations)
+    assert evaluations[medium_chunk] >= evaluations[expert_chunk] / 3
+    assert all(r < evaluations[expert_chunk] / 3 for r in evaluations[:medium_chunk])
     # medium-replay = exactly the learner's transitions of chunks 0 … medium
     trainer = behaviour_trainer("hopper", 0, 8192, 2048, progress=False)
     learner = trainer.learner_data(medium_chunk)

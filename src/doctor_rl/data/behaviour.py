@@ -2,7 +2,8 @@
 
 D4RL trained one online agent per robot and kept its checkpoints: *medium* data comes
 from the first policy at about a third of the expert's return, *medium-replay* is what
-the learner collected until then, *expert* comes from the final policy. This module
+the learner collected until then, *expert* comes from the final policy (here: the best
+saved one, see :meth:`BehaviourTrainer.choose_medium`). This module
 trains that agent with Stable-Baselines3 (PPO or SAC; hyper-parameters in
 :data:`BEHAVIOUR_RECIPES`, one visible place per robot) and keeps, for every
 checkpoint, the policy, its evaluation return and the transitions the learner
@@ -731,18 +732,20 @@ class BehaviourTrainer:
         return episodes
 
     def choose_medium(self, fraction: float = 1.0 / 3.0) -> tuple[int, int]:
-        """(medium chunk, expert chunk): the expert is the final policy; the medium policy
-        the first checkpoint whose evaluation return reaches ``fraction`` of the
-        expert's."""
+        """(medium chunk, expert chunk) once training is finished.
+
+        The expert is the *best* saved policy by evaluation return (D4RL took its SAC
+        agent's final policy; PPO's late policies oscillate here, e.g. Hopper's final
+        checkpoint returned 1456 where its best returned 3462, so the final one is not
+        an expert). The medium policy is the first checkpoint whose evaluation return
+        reaches ``fraction`` of the expert's."""
         evaluations = self.evaluations()
         if len(evaluations) < self.recipe.num_chunks:
             raise RuntimeError(f"{self.folder}: behaviour training is not finished")
-        expert = evaluations[-1]
+        expert = max(evaluations, key=lambda row: row["return_mean"])
         threshold = fraction * expert["return_mean"]
-        for row in evaluations:
-            if row["return_mean"] >= threshold:
-                return int(row["chunk"]), int(expert["chunk"])
-        return int(expert["chunk"]), int(expert["chunk"])
+        medium = next(row for row in evaluations if row["return_mean"] >= threshold)
+        return int(medium["chunk"]), int(expert["chunk"])
 
 
 # ---------------------------------------------------------------------------- files

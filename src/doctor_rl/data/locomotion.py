@@ -8,7 +8,8 @@ D4RL's definitions (DATA.md), with the behaviour agent of
   expert's (:meth:`BehaviourTrainer.choose_medium`);
 - ``medium-replay``: every transition the learner collected up to and including that
   checkpoint's chunk (its size is set by the training, not by ``--steps``);
-- ``expert``: the final policy;
+- ``expert``: the best saved policy by evaluation return (D4RL: the final one; PPO's
+  final policy is not reliably its best);
 - ``medium-expert``: the ``medium`` dataset followed by the ``expert`` one.
 
 Policies act stochastically (actions sampled from the policy, as D4RL's SAC
@@ -212,6 +213,9 @@ def build_locomotion(
         "medium_chunk": medium_chunk,
         "medium_return": evaluations[medium_chunk]["return_mean"],
         "medium_rule": "first checkpoint whose evaluation return ≥ 1/3 of the expert's",
+        "expert_rule": "the saved policy with the best evaluation return",
+        "final_chunk": len(evaluations) - 1,
+        "final_return": evaluations[-1]["return_mean"],
         "evaluations": evaluations,
     }
     if kind == "medium-replay":

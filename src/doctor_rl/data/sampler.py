@@ -60,6 +60,7 @@ class WindowSampler:
             "rewards": ds.rewards[index],
             "returns_to_go": self.returns_to_go[index],
             "terminations": ds.terminations[index] & mask,
+            "episode_ends": (ds.terminations[index] | ds.truncations[index]) & mask,
             "timesteps": self._timesteps[index].astype(np.int64),
             "mask": mask,
             "episode_index": episodes.astype(np.int64),

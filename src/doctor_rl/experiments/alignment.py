@@ -67,7 +67,7 @@ def run_alignment(
     from doctor_rl.agent import load
     from doctor_rl.data.loaders import load as load_dataset
     from doctor_rl.double_check import DoubleCheckConfig
-    from doctor_rl.evaluate import evaluate
+    from doctor_rl.evaluate import evaluate_targets
 
     started = time.perf_counter()
     out.mkdir(parents=True, exist_ok=True)
@@ -110,23 +110,25 @@ def run_alignment(
                     )
                     # δ only matters to the double check (N > 1): name the cache by it then.
                     delta_tag = f"_delta{return_window_fraction:g}" if n > 1 else ""
+                    paths = {
+                        target: run_dir / "eval" / f"align_N{n}{delta_tag}_target{target:.4f}.json"
+                        for target in grid
+                    }
+                    missing = [t for t in grid if not paths[t].exists()]
+                    if missing:  # every missing target in one lockstep batch
+                        results = evaluate_targets(
+                            agent,
+                            missing,
+                            episodes=episodes,
+                            seed=seed,
+                            double_check=check,
+                            progress=progress,
+                        )
+                        for result in results:
+                            result.save(paths[result.target_return])
                     means = []
                     for target in grid:
-                        name = f"align_N{n}{delta_tag}_target{target:.4f}.json"
-                        eval_path = run_dir / "eval" / name
-                        if eval_path.exists():
-                            payload = json.loads(eval_path.read_text())
-                        else:
-                            result = evaluate(
-                                agent,
-                                target,
-                                episodes=episodes,
-                                seed=seed,
-                                double_check=check,
-                                progress=False,
-                            )
-                            result.save(eval_path)
-                            payload = result.payload
+                        payload = json.loads(paths[target].read_text())
                         achieved = payload["discounted_returns"]
                         means.append(float(np.mean(achieved)))
                         for episode, value in enumerate(achieved):
