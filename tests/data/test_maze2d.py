@@ -135,6 +135,6 @@ def test_interrupted_write_leaves_nothing(
     assert not any(p.name.endswith("staging") for p in minari_root.parent.iterdir())
 
 
-def test_locomotion_build_is_refused_clearly(minari_root: Path) -> None:
-    with pytest.raises(NotImplementedError, match="only Maze2D"):
-        build_dataset("hopper-medium", steps=10)
+def test_adroit_build_is_refused_clearly(minari_root: Path) -> None:
+    with pytest.raises(NotImplementedError, match="human demonstrations"):
+        build_dataset("pen-cloned", steps=10)
