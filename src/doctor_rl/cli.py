@@ -395,6 +395,18 @@ def experiment_alignment(
     episodes: Annotated[int, typer.Option()] = 10,
     discount: Annotated[float, typer.Option(help="γ of every method's return tokens.")] = 1.0,
     steps: Annotated[int | None, typer.Option(help="Override the preset's step count.")] = None,
+    value_end: Annotated[
+        str | None,
+        typer.Option(help="Doctor's q target at episode ends: episode | termination."),
+    ] = None,
+    mc_floor: Annotated[
+        bool | None,
+        typer.Option(
+            "--mc-floor/--no-mc-floor", help="Lower-bound Doctor's TD target by the return-to-go."
+        ),
+    ] = None,
+    mode: Annotated[str, typer.Option(help="Doctor's selection: alignment | max.")] = "alignment",
+    threads: Annotated[int | None, typer.Option(help="torch threads for training.")] = None,
     quiet: Annotated[bool, typer.Option("--quiet")] = False,
 ) -> None:
     """E2 (and E3 with --remove-top, E4 with --num-candidates): achieved vs target return."""
@@ -407,6 +419,16 @@ def experiment_alignment(
         if method not in ("doctor", "dt", "mtm"):
             raise ValueError(f"unknown method '{method}' (doctor, dt, mtm)")
     overrides: dict[str, Any] = {} if steps is None else {"steps": steps}
+    if value_end is not None:
+        if value_end not in ("episode", "termination"):
+            raise ValueError(f"--value-end must be episode or termination, got {value_end!r}")
+        overrides["value_end"] = value_end
+    if mc_floor is not None:
+        overrides["value_mc_floor"] = mc_floor
+    if threads is not None:
+        overrides["threads"] = threads
+    if mode not in ("alignment", "max"):
+        raise ValueError(f"--mode must be alignment or max, got {mode!r}")
     summary = run_alignment(
         task,
         method_list,  # type: ignore[arg-type]
@@ -420,6 +442,7 @@ def experiment_alignment(
         remove_top=[v / 100 for v in _floats(remove_top) or [0.0]],
         num_candidates=[int(v) for v in _floats(num_candidates) or [64]],
         return_window_fraction=return_window_fraction,
+        selection_mode=mode,  # type: ignore[arg-type]
         episodes=episodes,
         discount=discount,
         progress=not quiet,

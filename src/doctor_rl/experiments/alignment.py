@@ -27,7 +27,7 @@ from typing import Any
 import numpy as np
 
 from doctor_rl.checkpoint import latest_checkpoint
-from doctor_rl.config import Method, preset
+from doctor_rl.config import Method, SelectionMode, preset
 from doctor_rl.experiments.metrics import alignment_metrics
 from doctor_rl.files import write_json
 from doctor_rl.provenance import code_version
@@ -58,6 +58,7 @@ def run_alignment(
     remove_top: Sequence[float] = (0.0,),
     num_candidates: Sequence[int] = (64,),
     return_window_fraction: float = 0.05,
+    selection_mode: SelectionMode = "alignment",
     episodes: int = 10,
     discount: float = 1.0,
     progress: bool = True,
@@ -87,6 +88,7 @@ def run_alignment(
         for method in methods:
             for n in num_candidates if method == "doctor" else [1]:
                 per_seed = []
+                value_checks: list[dict[str, float]] = []
                 for seed in seeds:
                     tag = f"{method}-top{round(100 * fraction)}-s{seed}"
                     run_dir = out / "runs" / tag
@@ -107,9 +109,18 @@ def run_alignment(
                         DoubleCheckConfig(),
                         num_candidates=n,
                         return_window_fraction=return_window_fraction,
+                        mode=selection_mode,
                     )
-                    # δ only matters to the double check (N > 1): name the cache by it then.
+                    # δ and the mode only matter to the double check (N > 1): name the
+                    # cache by them then.
                     delta_tag = f"_delta{return_window_fraction:g}" if n > 1 else ""
+                    if n > 1 and selection_mode != "alignment":
+                        delta_tag += f"_{selection_mode}"
+                    summary_path = run_dir / "train_summary.json"
+                    if summary_path.exists():
+                        calibration = json.loads(summary_path.read_text()).get("value_check")
+                        if calibration:
+                            value_checks.append(calibration)
                     paths = {
                         target: run_dir / "eval" / f"align_N{n}{delta_tag}_target{target:.4f}.json"
                         for target in grid
@@ -158,6 +169,7 @@ def run_alignment(
                         "data_max": data_max,
                         "dataset_hash": data.content_hash(),
                         "metrics": alignment_metrics(grid, mean, data_min, data_max),
+                        "value_check": _mean_checks(value_checks),
                     }
                 )
     summary = {
@@ -170,6 +182,7 @@ def run_alignment(
         "remove_top": list(remove_top),
         "num_candidates": list(num_candidates),
         "return_window_fraction": return_window_fraction,
+        "selection_mode": selection_mode,
         "base_dataset_hash": base.content_hash(),
         "base_dataset_source": base.source,
         "command": command,
@@ -183,6 +196,13 @@ def run_alignment(
     (out / "alignment.md").write_text(format_report(summary) + "\n")
     plot_alignment(summary, out)
     return summary
+
+
+def _mean_checks(checks: list[dict[str, float]]) -> dict[str, float]:
+    """The value-head calibration of a method's runs, averaged over seeds."""
+    if not checks:
+        return {}
+    return {key: float(np.mean([c[key] for c in checks])) for key in checks[0]}
 
 
 def _fmt(value: float) -> str:
@@ -202,10 +222,13 @@ def format_report(summary: dict[str, Any]) -> str:
         f"Dataset: {summary['base_dataset_source']}, sha256 {summary['base_dataset_hash'][:16]}…",
         "",
         "Error = mean |achieved − target| / (dataset max − min) over the targets inside "
-        "(≤ dataset max) or beyond the data's support; ρ = Spearman(target, achieved).",
+        "(≤ dataset max) or beyond the data's support; ρ = Spearman(target, achieved); "
+        "value ρ = Spearman(q of the data's actions, their return-to-go) on 2048 data "
+        "windows (Doctor's value head; mean over seeds).",
         "",
-        "| top removed | method | N | error inside | error beyond | ρ | best return | data max |",
-        "|---|---|---|---|---|---|---|---|",
+        "| top removed | method | N | error inside | error beyond | ρ | best return | data max "
+        "| value ρ |",
+        "|---|---|---|---|---|---|---|---|---|",
     ]
     for group in summary["groups"]:
         m = group["metrics"]
@@ -213,7 +236,8 @@ def format_report(summary: dict[str, Any]) -> str:
             f"| {round(100 * group['remove_top'])}% | {group['method']} | "
             f"{group['num_candidates']} | "
             f"{_fmt(m['error_inside'])} | {_fmt(m['error_beyond'])} | {_fmt(m['spearman'])} | "
-            f"{m['best']:.2f} | {group['data_max']:.2f} |"
+            f"{m['best']:.2f} | {group['data_max']:.2f} | "
+            f"{_fmt(group.get('value_check', {}).get('spearman', float('nan')))} |"
         )
     return "\n".join(lines)
 
