@@ -93,7 +93,12 @@ def data_build(
 
     resolved = get_task(task)
     total = steps or resolved.default_build_steps
-    typer.echo(f"building {resolved.local_dataset_id}: {total} steps, seed {seed}", err=True)
+    size = (
+        "the learner's data up to the medium policy"
+        if resolved.name.endswith("medium-replay")
+        else f"{total} steps"
+    )
+    typer.echo(f"building {resolved.local_dataset_id}: {size}, seed {seed}", err=True)
     result = build_dataset(
         task,
         steps=steps,
