@@ -147,10 +147,12 @@ class Trainer:
         dataset_record = self._dataset_record()
         if existing is not None:
             saved = TrainConfig.load(self.run_dir / "config.json")
-            if {**saved.to_dict(), "steps": 0} != {**self.config.to_dict(), "steps": 0}:
+            # What a resume may change: the budget and how the run is executed / logged.
+            free = {"steps": 0, "threads": None, "tensorboard": False, "log_every": 0}
+            if {**saved.to_dict(), **free} != {**self.config.to_dict(), **free}:
                 raise ValueError(
                     f"{self.run_dir}/config.json differs from this run's config; resume with the "
-                    "same config (only --steps may change)"
+                    "same config (only --steps and the thread count may change)"
                 )
             recorded = json.loads((self.run_dir / "dataset.json").read_text())["content_hash"]
             if dataset_record["content_hash"] != recorded:
