@@ -298,11 +298,13 @@ def _recorder_class() -> type:
 def _new_model(recipe: BehaviourRecipe, env: Any, seed: int) -> Any:
     import torch
     from stable_baselines3 import PPO, SAC
+    from stable_baselines3.common.logger import Logger
 
     policy_kwargs: dict[str, Any] = {"net_arch": list(recipe.net_arch), **recipe.policy_kwargs}
+    model: Any
     if recipe.algorithm == "ppo":
         policy_kwargs.setdefault("activation_fn", torch.nn.Tanh)
-        return PPO(
+        model = PPO(
             "MlpPolicy",
             env,
             seed=seed,
@@ -311,15 +313,19 @@ def _new_model(recipe: BehaviourRecipe, env: Any, seed: int) -> Any:
             policy_kwargs=policy_kwargs,
             **dict(recipe.hyperparameters),
         )
-    return SAC(
-        "MlpPolicy",
-        env,
-        seed=seed,
-        device="cpu",
-        verbose=0,
-        policy_kwargs=policy_kwargs,
-        **dict(recipe.hyperparameters),
-    )
+    else:
+        model = SAC(
+            "MlpPolicy",
+            env,
+            seed=seed,
+            device="cpu",
+            verbose=0,
+            policy_kwargs=policy_kwargs,
+            **dict(recipe.hyperparameters),
+        )
+    # A logger with no outputs: otherwise every learn() call makes an empty /tmp/SB3-* folder.
+    model.set_logger(Logger(folder=None, output_formats=[]))
+    return model
 
 
 def _model_tensors(model: Any) -> tuple[dict[str, Any], dict[str, Any]]:
