@@ -116,6 +116,8 @@ def run_alignment(
                     delta_tag = f"_delta{return_window_fraction:g}" if n > 1 else ""
                     if n > 1 and selection_mode != "alignment":
                         delta_tag += f"_{selection_mode}"
+                    if episodes != 10:  # (10, the default, keeps the older cache names)
+                        delta_tag += f"_ep{episodes}"
                     summary_path = run_dir / "train_summary.json"
                     if summary_path.exists():
                         calibration = json.loads(summary_path.read_text()).get("value_check")
