@@ -40,9 +40,11 @@ def _git(*args: str) -> str:
 
 def code_version() -> str:
     """``<package version>+g<commit>[.dirty]`` from a git checkout, else the package version."""
+    root = Path(__file__).resolve().parent
     try:
         commit = _git("rev-parse", "--short=12", "HEAD")
-        dirty = bool(_git("status", "--porcelain", "--untracked-files=no"))
+        # Dirty = the package's own source differs from the commit (docs do not count).
+        dirty = bool(_git("status", "--porcelain", "--untracked-files=no", "--", str(root)))
     except (OSError, subprocess.SubprocessError):
         return doctor_rl.__version__
     return f"{doctor_rl.__version__}+g{commit}" + (".dirty" if dirty else "")
