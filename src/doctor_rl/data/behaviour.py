@@ -195,6 +195,32 @@ def behaviour_dir(robot: str, seed: int, root: Path | None = None) -> Path:
     return (root or behaviour_root()) / f"{robot}-seed{seed}"
 
 
+# ---------------------------------------------------------------------------- episodes
+StepBuffer = dict[str, list[Any]]
+
+
+def new_step_buffer() -> StepBuffer:
+    """The steps of one running episode: observations, actions, rewards."""
+    return {"obs": [], "act": [], "rew": []}
+
+
+def episode_from_steps(buffer: StepBuffer, final_obs: np.ndarray, *, terminated: bool) -> Episode:
+    """An :class:`Episode` from a step buffer; its last step ends it (terminated, or else
+    truncated)."""
+    n = len(buffer["rew"])
+    terminations = np.zeros(n, dtype=np.bool_)
+    truncations = np.zeros(n, dtype=np.bool_)
+    (terminations if terminated else truncations)[-1] = True
+    return Episode(
+        observations=np.stack(buffer["obs"]).astype(np.float32),
+        actions=np.stack(buffer["act"]).astype(np.float32),
+        rewards=np.asarray(buffer["rew"], dtype=np.float32),
+        terminations=terminations,
+        truncations=truncations,
+        final_observation=np.asarray(final_obs, dtype=np.float32),
+    )
+
+
 # ---------------------------------------------------------------------------- envs
 def _make_train_env(recipe: BehaviourRecipe) -> Any:
     """DummyVecEnv → TransitionRecorder → (VecNormalize): the recorder sees raw data."""
@@ -230,17 +256,14 @@ def _recorder_class() -> type:
 
         def __init__(self, venv: Any):
             super().__init__(venv)
-            self._running: list[dict[str, list[Any]]] = []
+            self._running: list[StepBuffer] = []
             self._last_obs: np.ndarray | None = None
             self._actions: np.ndarray | None = None
             self.finished: list[Episode] = []
 
-        def _new_buffer(self) -> dict[str, list[Any]]:
-            return {"obs": [], "act": [], "rew": []}
-
         def reset(self) -> Any:
             obs = self.venv.reset()
-            self._running = [self._new_buffer() for _ in range(self.num_envs)]
+            self._running = [new_step_buffer() for _ in range(self.num_envs)]
             self._last_obs = np.asarray(obs, dtype=np.float32).copy()
             return obs
 
@@ -265,22 +288,9 @@ def _recorder_class() -> type:
 
         def _finish(self, index: int, final_obs: np.ndarray, *, terminated: bool) -> None:
             buffer = self._running[index]
-            n = len(buffer["rew"])
-            if n:
-                terminations = np.zeros(n, dtype=np.bool_)
-                truncations = np.zeros(n, dtype=np.bool_)
-                (terminations if terminated else truncations)[-1] = True
-                self.finished.append(
-                    Episode(
-                        observations=np.stack(buffer["obs"]).astype(np.float32),
-                        actions=np.stack(buffer["act"]).astype(np.float32),
-                        rewards=np.asarray(buffer["rew"], dtype=np.float32),
-                        terminations=terminations,
-                        truncations=truncations,
-                        final_observation=final_obs.astype(np.float32),
-                    )
-                )
-            self._running[index] = self._new_buffer()
+            if buffer["rew"]:
+                self.finished.append(episode_from_steps(buffer, final_obs, terminated=terminated))
+            self._running[index] = new_step_buffer()
 
         def cut(self) -> list[Episode]:
             """End the chunk: running episodes become truncated; return the chunk's episodes."""
@@ -301,28 +311,18 @@ def _new_model(recipe: BehaviourRecipe, env: Any, seed: int) -> Any:
     from stable_baselines3.common.logger import Logger
 
     policy_kwargs: dict[str, Any] = {"net_arch": list(recipe.net_arch), **recipe.policy_kwargs}
-    model: Any
     if recipe.algorithm == "ppo":
         policy_kwargs.setdefault("activation_fn", torch.nn.Tanh)
-        model = PPO(
-            "MlpPolicy",
-            env,
-            seed=seed,
-            device="cpu",
-            verbose=0,
-            policy_kwargs=policy_kwargs,
-            **dict(recipe.hyperparameters),
-        )
-    else:
-        model = SAC(
-            "MlpPolicy",
-            env,
-            seed=seed,
-            device="cpu",
-            verbose=0,
-            policy_kwargs=policy_kwargs,
-            **dict(recipe.hyperparameters),
-        )
+    algorithm = PPO if recipe.algorithm == "ppo" else SAC
+    model: Any = algorithm(
+        "MlpPolicy",
+        env,
+        seed=seed,
+        device="cpu",
+        verbose=0,
+        policy_kwargs=policy_kwargs,
+        **dict(recipe.hyperparameters),
+    )
     # A logger with no outputs: otherwise every learn() call makes an empty /tmp/SB3-* folder.
     model.set_logger(Logger(folder=None, output_formats=[]))
     return model
@@ -709,7 +709,7 @@ class BehaviourTrainer:
         if not (folder / "state.json").is_file():
             raise FileNotFoundError(f"no behaviour checkpoint {folder}")
         state = json.loads((folder / "state.json").read_text())
-        env, _ = _make_train_env(self.recipe.with_budget(checkpoint_every=None))
+        env, _ = _make_train_env(self.recipe)
         model = _new_model(self.recipe, env, self.seed)
         env.close()
         tensors = load_file(str(folder / "policy.safetensors"))

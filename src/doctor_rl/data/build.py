@@ -151,7 +151,6 @@ def _build_locomotion(
         steps,
         seed,
         progress=progress,
-        recipe=None if trainer is None else trainer.recipe,
         trainer=trainer,
         log=log,
         datasets=parts,
@@ -199,9 +198,7 @@ def _local_part(
         from doctor_rl.data.locomotion import build_locomotion
 
         # A differently made local dataset is left alone; collect this half in memory.
-        return build_locomotion(
-            name, steps, seed, progress=progress, recipe=trainer.recipe, trainer=trainer, log=log
-        )
+        return build_locomotion(name, steps, seed, progress=progress, trainer=trainer, log=log)
     result = build_dataset(
         name,
         steps,

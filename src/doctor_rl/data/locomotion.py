@@ -28,8 +28,10 @@ import numpy as np
 from doctor_rl.data.behaviour import (
     BEHAVIOUR_RECIPES,
     TRAIN_STEPS_PER_SECOND,
-    BehaviourRecipe,
     BehaviourTrainer,
+    StepBuffer,
+    episode_from_steps,
+    new_step_buffer,
 )
 from doctor_rl.data.dataset import Episode, EpisodeDataset
 from doctor_rl.tasks import LOCAL_LABEL, Task, get_task
@@ -73,7 +75,7 @@ def collect(
     obs = np.stack([env.reset(seed=seed * 1000 + i)[0] for i, env in enumerate(envs)]).astype(
         np.float32
     )
-    running: list[dict[str, list[Any]]] = [{"obs": [], "act": [], "rew": []} for _ in envs]
+    running: list[StepBuffer] = [new_step_buffer() for _ in envs]
     episodes: list[Episode] = []
     total = 0
     bar = None
@@ -95,14 +97,14 @@ def collect(
                 buffer["act"].append(action)
                 buffer["rew"].append(float(reward))
                 if terminated or truncated:
-                    episode = _episode(buffer, next_obs, terminated=bool(terminated))
+                    episode = episode_from_steps(buffer, next_obs, terminated=bool(terminated))
                     kept = min(len(episode), steps - total)
                     if kept:
                         episodes.append(_cut(episode, kept))
                         total += kept
                         if bar is not None:
                             bar.update(kept)
-                    running[i] = {"obs": [], "act": [], "rew": []}
+                    running[i] = new_step_buffer()
                     next_obs, _ = env.reset()
                 obs[i] = next_obs
     finally:
@@ -111,21 +113,6 @@ def collect(
         for env in envs:
             env.close()
     return episodes
-
-
-def _episode(buffer: dict[str, list[Any]], final_obs: np.ndarray, *, terminated: bool) -> Episode:
-    n = len(buffer["rew"])
-    terminations = np.zeros(n, dtype=np.bool_)
-    truncations = np.zeros(n, dtype=np.bool_)
-    (terminations if terminated else truncations)[-1] = True
-    return Episode(
-        observations=np.stack(buffer["obs"]).astype(np.float32),
-        actions=np.stack(buffer["act"]).astype(np.float32),
-        rewards=np.asarray(buffer["rew"], dtype=np.float32),
-        terminations=terminations,
-        truncations=truncations,
-        final_observation=np.asarray(final_obs, dtype=np.float32),
-    )
 
 
 def _cut(episode: Episode, length: int) -> Episode:
@@ -140,14 +127,13 @@ def _cut(episode: Episode, length: int) -> Episode:
         rewards=episode.rewards[:length],
         terminations=np.zeros(length, dtype=np.bool_),
         truncations=truncations,
-        final_observation=episode.observations[length]
-        if length < len(episode)
-        else episode.final_observation,
+        final_observation=episode.observations[length],
     )
 
 
-def estimated_seconds(recipe: BehaviourRecipe, trainer: BehaviourTrainer, steps: int) -> float:
+def estimated_seconds(trainer: BehaviourTrainer, steps: int) -> float:
     """Rough wall time of a build on the 2-core project machine."""
+    recipe = trainer.recipe
     latest = trainer.latest_chunk()
     done = 0 if latest is None else latest + 1
     remaining = max(0, recipe.num_chunks - done) * recipe.checkpoint_every
@@ -160,19 +146,17 @@ def build_locomotion(
     seed: int = 0,
     *,
     progress: bool = True,
-    recipe: BehaviourRecipe | None = None,
     trainer: BehaviourTrainer | None = None,
     log: Callable[[str], None] | None = None,
     datasets: dict[str, EpisodeDataset] | None = None,
 ) -> EpisodeDataset:
     """Build one locomotion dataset (training or resuming the behaviour agent first,
-    unless the kind is ``random``).
+    unless the kind is ``random``); ``trainer`` defaults to the robot's full recipe.
 
     ``datasets`` may hold already built ``medium`` / ``expert`` datasets of the same
     robot and seed, which ``medium-expert`` then reuses instead of collecting again."""
     task = get_task(task_name)
     robot, kind = split_task(task)
-    recipe = recipe or BEHAVIOUR_RECIPES[robot]
     size = steps or task.default_build_steps or 1_000_000
     say = log or (lambda message: None)
     base: dict[str, Any] = {
@@ -192,9 +176,10 @@ def build_locomotion(
             episodes, source=task.name, metadata={"recipe": {**base, "policy": "uniform random"}}
         )
 
-    trainer = trainer or BehaviourTrainer(recipe, seed, progress=progress)
+    trainer = trainer or BehaviourTrainer(BEHAVIOUR_RECIPES[robot], seed, progress=progress)
+    recipe = trainer.recipe
     if not trainer.finished:
-        estimate = estimated_seconds(recipe, trainer, 0 if kind == "medium-replay" else size)
+        estimate = estimated_seconds(trainer, 0 if kind == "medium-replay" else size)
         say(
             f"{task.name}: training the {robot} behaviour agent ({recipe.algorithm}, "
             f"{recipe.num_chunks * recipe.checkpoint_every} env steps, checkpoints in "
@@ -243,7 +228,6 @@ def build_locomotion(
                     steps=size // 2,
                     seed=seed,
                     progress=progress,
-                    recipe=recipe,
                     trainer=trainer,
                     log=log,
                 )

@@ -113,18 +113,18 @@ def run_alignment(
                     )
                     # δ and the mode only matter to the double check (N > 1): name the
                     # cache by them then.
-                    delta_tag = f"_delta{return_window_fraction:g}" if n > 1 else ""
+                    cache_tag = f"_delta{return_window_fraction:g}" if n > 1 else ""
                     if n > 1 and selection_mode != "alignment":
-                        delta_tag += f"_{selection_mode}"
+                        cache_tag += f"_{selection_mode}"
                     if episodes != 10:  # (10, the default, keeps the older cache names)
-                        delta_tag += f"_ep{episodes}"
+                        cache_tag += f"_ep{episodes}"
                     summary_path = run_dir / "train_summary.json"
                     if summary_path.exists():
                         calibration = json.loads(summary_path.read_text()).get("value_check")
                         if calibration:
                             value_checks.append(calibration)
                     paths = {
-                        target: run_dir / "eval" / f"align_N{n}{delta_tag}_target{target:.4f}.json"
+                        target: run_dir / "eval" / f"align_N{n}{cache_tag}_target{target:.4f}.json"
                         for target in grid
                     }
                     missing = [t for t in grid if not paths[t].exists()]
