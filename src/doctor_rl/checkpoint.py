@@ -5,7 +5,8 @@ A run folder holds ``config.json``, ``normalization.json``, ``dataset.json`` and
 
 - ``weights.safetensors``: ``online.*`` (the model) and ``target.*`` (its EMA copy);
 - ``optimizer.safetensors``: every optimizer's tensor state, plus the torch RNG state;
-- ``state.json``: step, optimizer hyper-parameters, sampler and mask RNG states.
+- ``state.json``: step, optimizer hyper-parameters, sampler and mask RNG states;
+- ``extra.safetensors`` (fine-tuning only): the online episodes of the replay buffer.
 
 ``checkpoints/LATEST`` names the newest complete checkpoint. Each checkpoint is
 written under a temporary name and renamed, and LATEST is replaced atomically, so
@@ -70,8 +71,11 @@ def save_checkpoint(
     target: nn.Module | None,
     optimizers: Mapping[str, Optimizer],
     state: dict[str, Any],
+    extra: dict[str, torch.Tensor] | None = None,
 ) -> Path:
-    """Write checkpoint ``step`` and point LATEST at it; returns its folder."""
+    """Write checkpoint ``step`` and point LATEST at it; returns its folder.
+    ``extra``: more tensors of the run's state (``extra.safetensors``, e.g. a replay
+    buffer), written inside the same atomic folder."""
     folder = run_dir / "checkpoints" / f"step_{step:08d}"
     tmp = folder.with_name(f".{folder.name}.tmp")
     shutil.rmtree(tmp, ignore_errors=True)
@@ -94,6 +98,8 @@ def save_checkpoint(
         saved.update(tensors)
         optimizer_meta[name] = meta
     save_file(saved, str(tmp / "optimizer.safetensors"))
+    if extra is not None:
+        save_file({k: v.contiguous() for k, v in extra.items()}, str(tmp / "extra.safetensors"))
     write_json(tmp / "state.json", {"step": step, "optimizers": optimizer_meta, **state})
     if folder.exists():
         shutil.rmtree(folder)

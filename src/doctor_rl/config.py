@@ -19,7 +19,7 @@ from doctor_rl.tasks import Family, get_task
 Method = Literal["doctor", "mtm", "dt"]
 ValueDesign = Literal["causal", "paper", "iql"]
 ValueEnd = Literal["episode", "termination"]
-SelectionMode = Literal["alignment", "max"]
+SelectionMode = Literal["alignment", "max", "boltzmann"]
 
 # Paper D.2: context length and expectile per task family.
 CONTEXT_BY_FAMILY: dict[Family, int] = {"locomotion": 4, "maze2d": 10, "adroit": 12}

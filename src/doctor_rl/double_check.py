@@ -4,8 +4,9 @@ At every step, for each environment: sample N returns uniformly in
 ``[R_t − δ, R_t + δ]`` (Eq. 7), build N windows that differ only in the current
 return token, get N candidate actions from one reconstruction pass and their q
 from the value head, execute ``argmin_i |q_i − R_t|`` (Eq. 8, ``alignment``) or
-``argmax_i q_i`` (``max``, what the released code runs), then update the target
-``R_{t+1} = (R_t − r_t) / γ``.
+``argmax_i q_i`` (``max``, what the released code runs), or draw ``i`` with
+probability ``∝ exp(β q_i)`` (``boltzmann``, Eq. 9: online exploration, q on the
+normalised value scale), then update the target ``R_{t+1} = (R_t − r_t) / γ``.
 
 All candidates of all environments go through the model as one batch. The
 current step sits at window position ``p = min(t, K − 1)``; early in an episode
@@ -31,7 +32,9 @@ class DoubleCheckConfig:
     num_candidates: int = 300  # N (paper: 300); 1 turns the double check off (MTM's evaluation)
     return_window: float | None = None  # δ in return units; None: fraction × dataset max
     return_window_fraction: float = 0.05  # paper: δ = 5% of the dataset's max return
-    mode: SelectionMode = "alignment"  # argmin |q − R| (paper) or argmax q (released code)
+    mode: SelectionMode = "alignment"  # argmin |q − R| (paper), argmax q (released code), or
+    # boltzmann: draw i ∝ exp(β q_i / return scale) (Eq. 9, the online explorer)
+    beta: float = 100.0  # β of the Boltzmann selection, on the normalised value scale (paper)
     bf16: bool = True  # bf16 autocast of the forward passes (2× faster at N ≥ 32 here)
 
     def delta(self, normalization: Normalization) -> float:
@@ -41,6 +44,20 @@ class DoubleCheckConfig:
 
     def to_dict(self) -> dict[str, Any]:
         return asdict(self)
+
+
+def boltzmann_choice(values: np.ndarray, beta: float, rng: np.random.Generator) -> np.ndarray:
+    """One index per row of ``values`` (E, N), drawn with probability
+    ``exp(β v_i) / Σ_j exp(β v_j)`` (paper Eq. 9); β → ∞ is the argmax."""
+    if beta < 0:
+        raise ValueError(f"beta must be non-negative, got {beta}")
+    logits = beta * np.asarray(values, dtype=np.float64)
+    logits -= logits.max(axis=1, keepdims=True)  # exp of ≤ 0: no overflow at any β
+    weights = np.exp(logits)
+    cumulative = np.cumsum(weights / weights.sum(axis=1, keepdims=True), axis=1)
+    draws = rng.random((values.shape[0], 1))
+    chosen: np.ndarray = np.minimum((cumulative < draws).sum(axis=1), values.shape[1] - 1)
+    return chosen
 
 
 class ReturnConditionedHistory:
@@ -189,6 +206,8 @@ class BatchedDoctorPolicy(ReturnConditionedHistory):
         q = q_normed.view(e, n).cpu().numpy().astype(np.float64) * self.norm.return_scale
         if self.config.mode == "alignment":
             chosen = np.abs(q - target[:, None]).argmin(axis=1)
+        elif self.config.mode == "boltzmann":
+            chosen = boltzmann_choice(q / self.norm.return_scale, self.config.beta, self.rng)
         else:
             chosen = q.argmax(axis=1)
         picked: np.ndarray = candidate_actions.view(e, n, -1)[np.arange(e), chosen].cpu().numpy()

@@ -89,6 +89,22 @@ def batch_to_tensors(
     }
 
 
+def truncate_csv(path: Path, column: str, last: int) -> None:
+    """Drop the rows of a log whose ``column`` is past ``last`` (the checkpoint a run
+    resumes from), so a resumed run's log reads as if it had never stopped."""
+    if not path.exists():
+        return
+    with path.open() as f:
+        reader = csv.DictReader(f)
+        fields = list(reader.fieldnames or [])
+        kept = [row for row in reader if int(row[column]) <= last]
+    with path.open("w", newline="") as f:
+        writer = csv.DictWriter(f, fieldnames=fields)
+        if fields:
+            writer.writeheader()
+            writer.writerows(kept)
+
+
 class Trainer:
     def __init__(
         self,
@@ -96,7 +112,10 @@ class Trainer:
         run_dir: Path | str,
         dataset: EpisodeDataset | None = None,
         progress: bool = True,
+        normalization: Normalization | None = None,
     ):
+        """``normalization``: use these statistics instead of the dataset's (fine-tuning
+        keeps the offline run's, so the model sees its inputs on the scale it learnt)."""
         self.config = config
         self.run_dir = Path(run_dir)
         self.progress = progress
@@ -109,7 +128,7 @@ class Trainer:
         self.dataset = dataset
         self.context = config.resolved_context()
         self.expectile = config.resolved_expectile()
-        self.normalization = Normalization.from_dataset(
+        self.normalization = normalization or Normalization.from_dataset(
             dataset, config.discount, config.state_std_floor
         )
         torch.manual_seed(config.seed)
@@ -176,19 +195,7 @@ class Trainer:
         )
 
     def _truncate_metrics(self, step: int) -> None:
-        """Drop CSV rows logged after the checkpoint we resume from."""
-        path = self.run_dir / "metrics.csv"
-        if not path.exists():
-            return
-        with path.open() as f:
-            rows = list(csv.DictReader(f))
-        fields = list(rows[0]) if rows else []
-        kept = [row for row in rows if int(row["step"]) <= step]
-        with path.open("w", newline="") as f:
-            writer = csv.DictWriter(f, fieldnames=fields)
-            if fields:
-                writer.writeheader()
-                writer.writerows(kept)
+        truncate_csv(self.run_dir / "metrics.csv", "step", step)
 
     def save(self) -> Path:
         return save_checkpoint(
@@ -204,9 +211,10 @@ class Trainer:
         )
 
     # ------------------------------------------------------------------ one step
-    def train_step(self) -> dict[str, float]:
+    def train_step(self, lr: float | None = None) -> dict[str, float]:
+        """One gradient step; ``lr``: the transformer's rate (default: the schedule's)."""
         config = self.config
-        lr = learning_rate(config, self.step)
+        lr = learning_rate(config, self.step) if lr is None else lr
         for group in self.optimizers["transformer"].param_groups:
             group["lr"] = lr
         batch = batch_to_tensors(

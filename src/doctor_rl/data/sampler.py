@@ -29,9 +29,12 @@ class WindowSampler:
         seed: int,
         return_discount: float = 1.0,
         partial_windows: bool = False,
+        rng: np.random.Generator | None = None,
     ):
         """``partial_windows``: let windows start at any step, padding past the episode's
-        end, so the last steps of long episodes are sampled as often as the others."""
+        end, so the last steps of long episodes are sampled as often as the others.
+        ``rng``: draw from this generator instead of one seeded by ``seed`` (a growing
+        replay buffer keeps one stream across the samplers it builds)."""
         if window < 1:
             raise ValueError(f"window must be at least 1, got {window}")
         self.dataset = dataset
@@ -43,7 +46,7 @@ class WindowSampler:
         self._lengths = dataset.episode_lengths
         # Step index inside its episode: the absolute timestep token (DT-style).
         self._timesteps = np.arange(dataset.num_steps) - np.repeat(self._starts, self._lengths)
-        self.rng = np.random.default_rng(seed)
+        self.rng = rng if rng is not None else np.random.default_rng(seed)
 
     def sample(self, batch_size: int) -> Batch:
         ds, k = self.dataset, self.window

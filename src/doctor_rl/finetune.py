@@ -1,0 +1,593 @@
+"""Offline-to-online fine-tuning with the double check as the explorer (paper 3.3 Eq. 9,
+4.3, C.2, D.1; METHOD.md §6). The authors did not release a working version of this.
+
+``FineTuner(offline_run, out, FinetuneConfig()).run()``:
+
+1. a trajectory replay buffer starts with the top ``top_fraction`` (5%) of the offline
+   dataset's episodes by return;
+2. one whole episode is rolled out with the exploration policy — the double check
+   with Boltzmann selection ``π(a_i) ∝ exp(β q_i)`` over N candidates drawn around
+   the target ``R_max`` (the data's best return) with ``δ = 2·R_max`` — and added to
+   the buffer;
+3. ``updates_per_episode`` (200) gradient steps of the joint loss on buffer windows;
+4. repeat until ``env_steps`` environment steps are spent.
+
+The offline run's normalisation stays fixed (inputs keep the scale the model learnt),
+its optimizers continue from their saved state, and the transformer's learning rate
+stays where the offline schedule ended. Evaluation (the offline protocol: double check
+in alignment mode, fixed seeds) runs before the first episode and every
+``eval_every`` environment steps. The output folder is a run folder like an offline
+one (``doctor_rl.load`` and ``doctor-rl eval`` read it), plus ``finetune.json``,
+``episodes.csv``, ``evaluations.csv`` and ``finetune_summary.json``. Checkpoints carry
+the online episodes of the buffer and every RNG: a resumed run continues exactly.
+"""
+
+from __future__ import annotations
+
+import csv
+import dataclasses
+import json
+import shutil
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Literal
+
+import numpy as np
+import torch
+from safetensors.torch import load_file
+
+from doctor_rl.agent import Agent
+from doctor_rl.checkpoint import latest_checkpoint, load_checkpoint, save_checkpoint
+from doctor_rl.data.dataset import Episode, EpisodeDataset
+from doctor_rl.data.sampler import WindowSampler
+from doctor_rl.doctor import Doctor
+from doctor_rl.double_check import DoubleCheckConfig
+from doctor_rl.envs import make_env
+from doctor_rl.evaluate import evaluate
+from doctor_rl.files import write_json
+from doctor_rl.provenance import code_version, package_versions
+from doctor_rl.train import Trainer, learning_rate, truncate_csv
+
+Explore = Literal["boltzmann", "max", "single"]
+EXPLORE_RULES: tuple[Explore, ...] = ("boltzmann", "max", "single")
+
+EPISODE_FIELDS = (
+    "episode",
+    "env_steps",
+    "return",
+    "length",
+    "target",
+    "updates",
+    "loss",
+    "td",
+    "q_mean",
+    "explore_q",
+    "rollout_s",
+    "update_s",
+    "wall_s",
+)
+EVAL_FIELDS = (
+    "env_steps",
+    "episodes",
+    "updates",
+    "target",
+    "return_mean",
+    "return_std",
+    "normalized_mean",
+    "normalized_std",
+    "wall_s",
+)
+
+
+@dataclass
+class FinetuneConfig:
+    env_steps: int = 200_000  # environment steps to spend (paper: 200k; Table 4: 20k, 100k)
+    updates_per_episode: int = 200  # gradient steps after each episode (paper: 200)
+    top_fraction: float = 0.05  # offline episodes that seed the buffer, best first (paper: 5%)
+    # boltzmann: Eq. 9 (the paper's explorer); max: argmax q over the same candidates;
+    # single: no double check, one candidate at the target (plain fine-tuning)
+    explore: Explore = "boltzmann"
+    target_return: float | None = None  # exploration target; None: the data's max return
+    window_factor: float = 2.0  # δ = factor × target (paper: δ = 2·R_max)
+    beta: float = 100.0  # Boltzmann β on the normalised value scale (paper: 100)
+    num_candidates: int = 64  # N of the explorer (paper: 300; 64 as at the cpu evaluation)
+    batch_size: int | None = None  # windows per update; None: the offline run's
+    lr: float | None = None  # transformer rate; None: where the offline schedule ended
+    eval_every: int = 20_000  # environment steps between evaluations (and one at 0 and the end)
+    eval_episodes: int = 10  # episodes per evaluation, seeded eval_seed + i
+    eval_seed: int = 0  # the offline protocol's seeds
+    eval_target: float | None = None  # evaluation target; None: the data's max return
+    eval_num_candidates: int = 64  # N of the evaluation's double check (alignment mode)
+    checkpoint_every: int = 10  # episodes between checkpoints (plus one at every evaluation)
+    seed: int = 0  # seeds the episodes' environments, the explorer, windows and masks
+    threads: int | None = None  # torch threads; None: torch's default
+
+    def to_dict(self) -> dict[str, Any]:
+        return dataclasses.asdict(self)
+
+    def check(self) -> None:
+        if self.explore not in EXPLORE_RULES:
+            raise ValueError(f"explore must be one of {', '.join(EXPLORE_RULES)}: {self.explore!r}")
+        if not 0.0 < self.top_fraction <= 1.0:
+            raise ValueError(f"top_fraction must be in (0, 1], got {self.top_fraction}")
+        for name in ("env_steps", "eval_every", "eval_episodes", "checkpoint_every"):
+            if getattr(self, name) < 1:
+                raise ValueError(f"{name} must be at least 1, got {getattr(self, name)}")
+        if self.updates_per_episode < 0 or self.num_candidates < 1:
+            raise ValueError("updates_per_episode must be ≥ 0 and num_candidates ≥ 1")
+
+
+# ---------------------------------------------------------------------- the buffer
+class TrajectoryBuffer:
+    """Whole episodes: the best ``top_fraction`` of the offline data, then every
+    online episode in the order it was played. Nothing is evicted (the paper's 200k
+    steps add about 200 episodes)."""
+
+    def __init__(self, offline: EpisodeDataset, top_fraction: float):
+        self.initial = offline.keep_top_fraction(top_fraction)
+        self.online: list[Episode] = []
+
+    def add(self, episode: Episode) -> None:
+        self.online.append(episode)
+
+    def dataset(self) -> EpisodeDataset:
+        return EpisodeDataset.from_episodes(
+            [*self.initial.episodes(), *self.online], source="finetune buffer"
+        )
+
+    def online_tensors(self) -> dict[str, torch.Tensor]:
+        """The online episodes as flat tensors (``buffer.*`` in a checkpoint)."""
+        if not self.online:
+            return {}
+        flat = EpisodeDataset.from_episodes(self.online)
+        assert flat.final_observations is not None
+        arrays = {
+            "observations": flat.observations,
+            "actions": flat.actions,
+            "rewards": flat.rewards,
+            "terminations": flat.terminations,
+            "truncations": flat.truncations,
+            "episode_starts": flat.episode_starts,
+            "final_observations": flat.final_observations,
+        }
+        return {f"buffer.{k}": torch.from_numpy(np.ascontiguousarray(v)) for k, v in arrays.items()}
+
+    def restore_online(self, tensors: dict[str, torch.Tensor]) -> None:
+        if "buffer.rewards" not in tensors:
+            self.online = []
+            return
+        a = {k[len("buffer.") :]: v.numpy() for k, v in tensors.items()}
+        flat = EpisodeDataset(
+            observations=a["observations"],
+            actions=a["actions"],
+            rewards=a["rewards"],
+            terminations=a["terminations"],
+            truncations=a["truncations"],
+            episode_starts=a["episode_starts"],
+            final_observations=a["final_observations"],
+        )
+        self.online = flat.episodes()
+
+
+# ---------------------------------------------------------------------- one episode
+def rollout(
+    agent: Agent,
+    check: DoubleCheckConfig,
+    target_return: float,
+    env_seed: int,
+    policy_seed: int,
+) -> tuple[Episode, float]:
+    """One whole episode of ``agent``'s double-check policy at ``target_return``;
+    returns the episode and the mean q of the chosen actions."""
+    env = make_env(agent.task)
+    observation, _ = env.reset(seed=env_seed)
+    env.action_space.seed(env_seed)
+    policy = agent.batched_policy(np.array([target_return]), check, policy_seed)
+    steps: dict[str, list[Any]] = {k: [] for k in ("obs", "act", "rew", "term", "trunc")}
+    q_sum = 0.0
+    while True:
+        action = policy.act(np.asarray(observation)[None])[0]
+        q_sum += float(policy.last_q[0])
+        next_observation, reward, terminated, truncated, _ = env.step(action)
+        for key, value in zip(
+            steps, (observation, action, reward, terminated, truncated), strict=True
+        ):
+            steps[key].append(value)
+        policy.observe(np.array([float(reward)]))
+        observation = next_observation
+        if terminated or truncated:
+            break
+    env.close()
+    episode = Episode(
+        observations=np.asarray(steps["obs"], dtype=np.float32),
+        actions=np.asarray(steps["act"], dtype=np.float32),
+        rewards=np.asarray(steps["rew"], dtype=np.float32),
+        terminations=np.asarray(steps["term"], dtype=np.bool_),
+        truncations=np.asarray(steps["trunc"], dtype=np.bool_),
+        final_observation=np.asarray(observation, dtype=np.float32),
+    )
+    return episode, q_sum / len(episode)
+
+
+def _seed(*parts: int) -> int:
+    return int(np.random.SeedSequence(list(parts)).generate_state(1)[0])
+
+
+# ---------------------------------------------------------------------- the loop
+class FineTuner:
+    def __init__(
+        self,
+        offline_run: Path | str,
+        out: Path | str,
+        config: FinetuneConfig,
+        dataset: EpisodeDataset | None = None,
+        progress: bool = True,
+    ):
+        """``offline_run``: a trained Doctor run folder (its latest checkpoint) or one of
+        its checkpoint folders. ``dataset``: its training data (default: loaded from its
+        config; the content hash must match the run's)."""
+        config.check()
+        self.config = config
+        self.out = Path(out)
+        self.progress = progress
+        self.offline = Agent.load(offline_run)
+        offline_config = self.offline.config
+        if offline_config.method != "doctor":
+            raise ValueError(
+                f"{offline_run} is a {offline_config.method} run: fine-tuning explores with "
+                "Doctor's double check and needs its value head (train with --method doctor)"
+            )
+        if dataset is None:
+            from doctor_rl.data.loaders import load
+
+            dataset = load(offline_config.dataset or offline_config.task, task=offline_config.task)
+        recorded = self.offline.dataset_record.get("content_hash")
+        if recorded and dataset.content_hash() != recorded:
+            raise ValueError(
+                f"{offline_run} was trained on another dataset than the one given "
+                f"(content hash {dataset.content_hash()[:12]} ≠ {recorded[:12]})"
+            )
+        self.dataset = dataset
+        overrides: dict[str, Any] = {"threads": config.threads}
+        if config.batch_size is not None:
+            overrides["batch_size"] = config.batch_size
+        self.train_config = dataclasses.replace(offline_config, **overrides)
+        self.lr = (
+            config.lr
+            if config.lr is not None
+            else learning_rate(offline_config, offline_config.steps)
+        )
+        norm = self.offline.normalization
+        self.target = (
+            config.target_return if config.target_return is not None else norm.dataset_return_max
+        )
+        self.eval_target = (
+            config.eval_target if config.eval_target is not None else norm.dataset_return_max
+        )
+        self.buffer = TrajectoryBuffer(dataset, config.top_fraction)
+        self.trainer = Trainer(
+            self.train_config,
+            self.out,
+            dataset=self.buffer.dataset(),
+            progress=False,
+            normalization=norm,
+        )
+        trainer = self.trainer
+        load_checkpoint(self.offline.checkpoint, trainer.model, trainer.target, trainer.optimizers)
+        self.sample_rng = np.random.default_rng([config.seed, 3])
+        self.trainer.mask_rng = np.random.default_rng([config.seed, 4])
+        self._rebuild_sampler()
+        self.env_steps = 0
+        self.episodes = 0
+        self.trainer.step = 0  # gradient updates since fine-tuning began
+
+    # ------------------------------------------------------------------ pieces
+    def _rebuild_sampler(self) -> None:
+        self.trainer.dataset = self.buffer.dataset()
+        self.trainer.sampler = WindowSampler(
+            self.trainer.dataset,
+            self.trainer.context,
+            seed=0,
+            return_discount=self.train_config.discount,
+            rng=self.sample_rng,
+        )
+
+    def explorer(self) -> DoubleCheckConfig:
+        c = self.config
+        if c.explore == "single":
+            return DoubleCheckConfig(num_candidates=1)
+        return DoubleCheckConfig(
+            num_candidates=c.num_candidates,
+            return_window=c.window_factor * abs(self.target),
+            mode="boltzmann" if c.explore == "boltzmann" else "max",
+            beta=c.beta,
+        )
+
+    def agent(self, checkpoint: Path) -> Agent:
+        """The live model as an :class:`Agent` (what rollouts and evaluations use)."""
+        model = self.trainer.model
+        assert isinstance(model, Doctor)
+        return Agent(
+            self.out,
+            checkpoint,
+            self.train_config,
+            self.offline.normalization,
+            model,
+            self.offline.dataset_record,
+        )
+
+    def _record(self) -> dict[str, Any]:
+        return {
+            "config": self.config.to_dict(),
+            "offline_run": str(self.offline.run_dir),
+            "offline_checkpoint": str(self.offline.checkpoint),
+            "dataset": {
+                k: self.offline.dataset_record.get(k) for k in ("spec", "source", "content_hash")
+            },
+            "exploration_target": self.target,
+            "exploration": self.explorer().to_dict(),
+            "evaluation_target": self.eval_target,
+            "lr": self.lr,
+            "buffer_initial_episodes": self.buffer.initial.num_episodes,
+            "buffer_initial_steps": self.buffer.initial.num_steps,
+            "buffer_initial_return_min": float(self.buffer.initial.episode_returns().min()),
+        }
+
+    def save(self, evaluate_here: bool) -> Path:
+        folder = save_checkpoint(
+            self.out,
+            self.env_steps,
+            self.trainer.model,
+            self.trainer.target,
+            self.trainer.optimizers,
+            {
+                "env_steps": self.env_steps,
+                "episodes": self.episodes,
+                "updates": self.trainer.step,
+                "evaluate": evaluate_here,
+                "sampler_rng": dict(self.sample_rng.bit_generator.state),
+                "mask_rng": dict(self.trainer.mask_rng.bit_generator.state),
+            },
+            extra=self.buffer.online_tensors() or None,
+        )
+        self._prune(keep=folder)
+        return folder
+
+    def _prune(self, keep: Path) -> None:
+        """Keep the checkpoints evaluations were made at, and the newest one."""
+        for folder in sorted((self.out / "checkpoints").glob("step_*")):
+            if folder == keep:
+                continue
+            state = json.loads((folder / "state.json").read_text())
+            if not state.get("evaluate"):
+                shutil.rmtree(folder)
+
+    def _prepare(self, resume: bool) -> None:
+        existing = latest_checkpoint(self.out)
+        if existing is not None and not resume:
+            raise FileExistsError(
+                f"{self.out} already holds a fine-tuning run (checkpoint {existing.name}); "
+                "pass --resume to continue it or choose another --out"
+            )
+        self.out.mkdir(parents=True, exist_ok=True)
+        record = self._record()
+        if existing is not None:
+            saved = json.loads((self.out / "finetune.json").read_text())
+            free = {"env_steps": 0, "threads": None}
+            if {**saved["config"], **free} != {**record["config"], **free} or saved[
+                "offline_checkpoint"
+            ] != record["offline_checkpoint"]:
+                raise ValueError(
+                    f"{self.out}/finetune.json differs from this run's settings; resume with the "
+                    "same offline run and config (only --env-steps and --threads may change)"
+                )
+            state = load_checkpoint(
+                existing, self.trainer.model, self.trainer.target, self.trainer.optimizers
+            )
+            extra = existing / "extra.safetensors"
+            self.buffer.restore_online(load_file(str(extra)) if extra.exists() else {})
+            self.env_steps, self.episodes = int(state["env_steps"]), int(state["episodes"])
+            self.trainer.step = int(state["updates"])
+            self.sample_rng.bit_generator.state = state["sampler_rng"]
+            self.trainer.mask_rng.bit_generator.state = state["mask_rng"]
+            self._rebuild_sampler()
+            truncate_csv(self.out / "episodes.csv", "env_steps", self.env_steps)
+            truncate_csv(self.out / "evaluations.csv", "env_steps", self.env_steps)
+        self.train_config.save(self.out / "config.json")
+        write_json(self.out / "normalization.json", self.offline.normalization.to_dict())
+        write_json(
+            self.out / "dataset.json",
+            {**self.offline.dataset_record, "finetuned_from": str(self.offline.run_dir)},
+        )
+        write_json(
+            self.out / "finetune.json",
+            {**record, "code_version": code_version(), "package_versions": package_versions()},
+        )
+
+    def evaluate_now(self, checkpoint: Path) -> dict[str, Any]:
+        c = self.config
+        check = DoubleCheckConfig(num_candidates=c.eval_num_candidates, mode="alignment")
+        result = evaluate(
+            self.agent(checkpoint),
+            self.eval_target,
+            episodes=c.eval_episodes,
+            seed=c.eval_seed,
+            double_check=check,
+        )
+        result.save(self.out / "eval" / f"env_{self.env_steps:08d}.json")
+        row = {
+            "env_steps": self.env_steps,
+            "episodes": self.episodes,
+            "updates": self.trainer.step,
+            "target": round(self.eval_target, 4),
+            "return_mean": round(result.mean, 3),
+            "return_std": round(result.std, 3),
+            "normalized_mean": round(float(result.normalized.mean()), 3),
+            "normalized_std": round(float(result.normalized.std()), 3),
+            "wall_s": result.payload["wall_s"],
+        }
+        _append(self.out / "evaluations.csv", EVAL_FIELDS, row)
+        return row
+
+    def _evaluated(self, env_steps: int) -> bool:
+        path = self.out / "evaluations.csv"
+        if not path.exists():
+            return False
+        with path.open() as f:
+            return any(int(row["env_steps"]) == env_steps for row in csv.DictReader(f))
+
+    # ------------------------------------------------------------------ run
+    def run(self, resume: bool = False, until_episodes: int | None = None) -> dict[str, Any]:
+        """Fine-tune until ``config.env_steps`` are spent (or stop, checkpointed, after
+        episode ``until_episodes``); returns the summary (also ``finetune_summary.json``)."""
+        self._prepare(resume)
+        c = self.config
+        started = time.perf_counter()
+        latest = latest_checkpoint(self.out)
+        if latest is None:
+            latest = self.save(evaluate_here=True)  # the offline weights: the "before" score
+        state = json.loads((latest / "state.json").read_text())
+        if state.get("evaluate") and not self._evaluated(self.env_steps):
+            self.evaluate_now(latest)
+        bar = self._progress_bar()
+        explorer = self.explorer()
+        last_eval = self._last_eval()
+        try:
+            while self.env_steps < c.env_steps and (
+                until_episodes is None or self.episodes < until_episodes
+            ):
+                tick = time.perf_counter()
+                episode, q_mean = rollout(
+                    self.agent(latest),
+                    explorer,
+                    self.target,
+                    env_seed=_seed(c.seed, self.episodes, 0),
+                    policy_seed=_seed(c.seed, self.episodes, 1),
+                )
+                rolled = time.perf_counter()
+                self.buffer.add(episode)
+                self._rebuild_sampler()
+                losses: dict[str, list[float]] = {"loss": [], "td": [], "q_mean": []}
+                for _ in range(c.updates_per_episode):
+                    step = self.trainer.train_step(lr=self.lr)
+                    for key in losses:
+                        losses[key].append(step[key])
+                before = self.env_steps
+                self.env_steps += len(episode)
+                self.episodes += 1
+                now = time.perf_counter()
+                _append(
+                    self.out / "episodes.csv",
+                    EPISODE_FIELDS,
+                    {
+                        "episode": self.episodes,
+                        "env_steps": self.env_steps,
+                        "return": round(episode.total_return, 3),
+                        "length": len(episode),
+                        "target": round(self.target, 4),
+                        "updates": self.trainer.step,
+                        **{k: round(float(np.mean(v)), 6) if v else "" for k, v in losses.items()},
+                        "explore_q": round(q_mean, 4),
+                        "rollout_s": round(rolled - tick, 2),
+                        "update_s": round(now - rolled, 2),
+                        "wall_s": round(now - started, 2),
+                    },
+                )
+                due = (
+                    self.env_steps // c.eval_every > before // c.eval_every
+                    or self.env_steps >= c.env_steps
+                )
+                if due or self.episodes % c.checkpoint_every == 0:
+                    latest = self.save(evaluate_here=due)
+                if due:
+                    last_eval = self.evaluate_now(latest)
+                if bar is not None:
+                    bar.update(len(episode))
+                    bar.set_postfix(
+                        episodes=self.episodes,
+                        ret=f"{episode.total_return:.1f}",
+                        eval=f"{last_eval['return_mean']:.1f}" if last_eval else "–",
+                    )
+            if latest.name != f"step_{self.env_steps:08d}":
+                latest = self.save(evaluate_here=False)
+        finally:
+            if bar is not None:
+                bar.close()
+        summary = self.summary(time.perf_counter() - started)
+        write_json(self.out / "finetune_summary.json", summary)
+        return summary
+
+    def _last_eval(self) -> dict[str, Any] | None:
+        rows = read_csv(self.out / "evaluations.csv")
+        return rows[-1] if rows else None
+
+    def summary(self, wall: float) -> dict[str, Any]:
+        evaluations = read_csv(self.out / "evaluations.csv")
+        episodes = read_csv(self.out / "episodes.csv")
+        return {
+            "env_steps": self.env_steps,
+            "episodes": self.episodes,
+            "updates": self.trainer.step,
+            "wall_s_this_call": round(wall, 1),
+            "before": evaluations[0] if evaluations else None,
+            "after": evaluations[-1] if evaluations else None,
+            "evaluations": evaluations,
+            "episode_returns": [float(row["return"]) for row in episodes],
+            "checkpoint": str(latest_checkpoint(self.out)),
+            **self._record(),
+            "code_version": code_version(),
+        }
+
+    def _progress_bar(self) -> Any:
+        if not self.progress:
+            return None
+        from tqdm.auto import tqdm
+
+        return tqdm(
+            total=self.config.env_steps, initial=self.env_steps, desc="finetune", unit="step"
+        )
+
+
+def _append(path: Path, fields: tuple[str, ...], row: dict[str, Any]) -> None:
+    new = not path.exists() or path.stat().st_size == 0
+    with path.open("a", newline="") as f:
+        writer = csv.DictWriter(f, fieldnames=list(fields))
+        if new:
+            writer.writeheader()
+        writer.writerow(row)
+
+
+def read_csv(path: Path) -> list[dict[str, Any]]:
+    """A log's rows with numbers as numbers."""
+    if not path.exists():
+        return []
+    with path.open() as f:
+        rows = list(csv.DictReader(f))
+    parsed = []
+    for row in rows:
+        parsed.append({k: _number(v) for k, v in row.items()})
+    return parsed
+
+
+def _number(text: str) -> Any:
+    try:
+        value = float(text)
+    except ValueError:
+        return text
+    return int(value) if value.is_integer() and "." not in text else value
+
+
+def finetune(
+    offline_run: Path | str,
+    out: Path | str,
+    config: FinetuneConfig | None = None,
+    *,
+    dataset: EpisodeDataset | None = None,
+    resume: bool = False,
+    progress: bool = True,
+) -> dict[str, Any]:
+    """Fine-tune a trained Doctor online (see the module docstring); the Python API of
+    ``doctor-rl finetune``."""
+    tuner = FineTuner(offline_run, out, config or FinetuneConfig(), dataset, progress)
+    return tuner.run(resume=resume)
