@@ -90,7 +90,7 @@ class Agent:
             return BatchedDTPolicy(self.model, self.normalization, self.config.discount, targets)
         config = double_check or DoubleCheckConfig()
         if self.config.method == "mtm":
-            config = replace(config, num_candidates=1)
+            config = replace(config, num_candidates=1, values=False)
         return BatchedDoctorPolicy(
             self.model, self.normalization, self.config.discount, targets, config, seed
         )

@@ -21,7 +21,7 @@ data_app = typer.Typer(
     help="Build, inspect, list and validate offline datasets.", no_args_is_help=True
 )
 app.add_typer(data_app, name="data")
-experiment_app = typer.Typer(help="The paper's experiments (E2–E5).", no_args_is_help=True)
+experiment_app = typer.Typer(help="The paper's experiments (E2–E6).", no_args_is_help=True)
 app.add_typer(experiment_app, name="experiment")
 
 F = TypeVar("F", bound=Callable[..., Any])
@@ -599,6 +599,97 @@ def experiment_online(
         **overrides,
     )
     typer.echo(format_report(summary))
+
+
+@app.command("benchmark")
+@_clean_errors
+def benchmark_command(
+    tasks: Annotated[str, typer.Option(help="Comma-separated task names.")] = "maze2d-umaze",
+    methods: Annotated[str, typer.Option(help="Comma-separated: doctor,mtm,dt.")] = "doctor,mtm,dt",
+    seeds: Annotated[int, typer.Option(help="Seeds 0..S-1 per (task, method).")] = 3,
+    preset_name: Annotated[str, typer.Option("--preset")] = "cpu",
+    out: Annotated[str, typer.Option(help="Output folder (cells, runs, table).")] = "results/bench",
+    episodes: Annotated[int, typer.Option(help="Evaluation episodes per checkpoint.")] = 10,
+    num_candidates: Annotated[int, typer.Option(help="Doctor's N at evaluation.")] = 64,
+    steps: Annotated[int | None, typer.Option(help="Override the preset's step count.")] = None,
+    executor: Annotated[str, typer.Option(help="local (sequential) or ray.")] = "local",
+    address: Annotated[
+        str | None, typer.Option(help="Ray cluster address (default: start a local one).")
+    ] = None,
+    threads: ThreadsOpt = None,
+    device: Annotated[str | None, typer.Option(help="torch device of the cells.")] = None,
+    quiet: Annotated[bool, typer.Option("--quiet")] = False,
+) -> None:
+    """Train and evaluate every (task, method, seed) cell; write cells/*.json and the table."""
+    from pathlib import Path
+
+    from doctor_rl.experiments.benchmark import format_table, run_benchmark
+
+    overrides: dict[str, Any] = {}
+    for key, value in (("steps", steps), ("threads", threads), ("device", device)):
+        if value is not None:
+            overrides[key] = value
+    if executor not in ("local", "ray"):
+        raise ValueError(f"--executor must be local or ray, got {executor!r}")
+    summary = run_benchmark(
+        [t.strip() for t in tasks.split(",") if t.strip()],
+        [m.strip() for m in methods.split(",") if m.strip()],
+        list(range(seeds)),
+        Path(out),
+        preset_name=preset_name,
+        episodes=episodes,
+        num_candidates=num_candidates,
+        executor=executor,  # type: ignore[arg-type]
+        address=address,
+        progress=not quiet,
+        command="doctor-rl " + " ".join(sys.argv[1:]),
+        **overrides,
+    )
+    typer.echo(format_table(summary))
+
+
+@app.command("report")
+@_clean_errors
+def report_command(
+    out: Annotated[str, typer.Argument(help="A benchmark output folder.")],
+) -> None:
+    """Rebuild benchmark.md / benchmark.json from a benchmark folder's cell JSONs."""
+    from pathlib import Path
+
+    from doctor_rl.experiments.benchmark import format_table, report
+
+    typer.echo(format_table(report(Path(out))))
+
+
+@experiment_app.command("compute")
+@_clean_errors
+def experiment_compute(
+    task: Annotated[str, typer.Option(help="Task whose sizes are used.")] = "hopper-medium-replay",
+    preset_name: Annotated[str, typer.Option("--preset")] = "cpu",
+    batch_sizes: Annotated[str, typer.Option(help="Batches besides the preset's.")] = "2048",
+    num_candidates: Annotated[str, typer.Option(help="Doctor's N values.")] = "300,1",
+    repeats: Annotated[int, typer.Option(help="Timed training steps per row.")] = 10,
+    threads: ThreadsOpt = None,
+    device: Annotated[str, typer.Option(help="torch device.")] = "cpu",
+    out: Annotated[str, typer.Option(help="Output folder.")] = "runs/compute",
+) -> None:
+    """E6: time per training step and per inference step, Doctor vs MTM vs DT."""
+    from pathlib import Path
+
+    from doctor_rl.experiments.compute import format_compute, run_compute
+
+    summary = run_compute(
+        Path(out),
+        task=task,
+        preset_name=preset_name,
+        batch_sizes=[int(v) for v in _floats(batch_sizes) or []],
+        num_candidates=[int(v) for v in _floats(num_candidates) or [300, 1]],
+        repeats=repeats,
+        threads=threads,
+        device=device,
+        command="doctor-rl " + " ".join(sys.argv[1:]),
+    )
+    typer.echo(format_compute(summary))
 
 
 @app.command("tasks")

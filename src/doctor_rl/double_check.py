@@ -35,7 +35,12 @@ class DoubleCheckConfig:
     mode: SelectionMode = "alignment"  # argmin |q − R| (paper), argmax q (released code), or
     # boltzmann: draw i ∝ exp(β q_i / return scale) (Eq. 9, the online explorer)
     beta: float = 100.0  # β of the Boltzmann selection, on the normalised value scale (paper)
+    values: bool = True  # compute q (False: MTM, which has no value head; needs N = 1)
     bf16: bool = True  # bf16 autocast of the forward passes (2× faster at N ≥ 32 here)
+
+    def __post_init__(self) -> None:
+        if not self.values and self.num_candidates != 1:
+            raise ValueError("without values (MTM) there is nothing to choose by: use N = 1")
 
     def delta(self, normalization: Normalization) -> float:
         if self.return_window is not None:
@@ -194,15 +199,22 @@ class BatchedDoctorPolicy(ReturnConditionedHistory):
                 candidate_returns, repeat(states), repeat(actions), repeat(timesteps), visible
             )
             candidate_actions = recon["actions"][:, p].float()  # (E·N, act_dim)
-            q_normed = self.doctor.candidate_values(
-                candidate_returns,
-                states,
-                actions,
-                timesteps,
-                p,
-                candidate_actions,
-                recon_latents=recon["latents"],
-            ).float()
+            if self.config.values:
+                q_normed = self.doctor.candidate_values(
+                    candidate_returns,
+                    states,
+                    actions,
+                    timesteps,
+                    p,
+                    candidate_actions,
+                    recon_latents=recon["latents"],
+                ).float()
+        if not self.config.values:  # MTM: no value head, one candidate (the target)
+            picked_only: np.ndarray = candidate_actions.view(e, -1).cpu().numpy()
+            self.last_q = np.full(e, np.nan)
+            self.last_candidates = {"returns": candidates, "chosen": np.zeros(e, dtype=np.int64)}
+            self._record_action(picked_only)
+            return picked_only
         q = q_normed.view(e, n).cpu().numpy().astype(np.float64) * self.norm.return_scale
         if self.config.mode == "alignment":
             chosen = np.abs(q - target[:, None]).argmin(axis=1)

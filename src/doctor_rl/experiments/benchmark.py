@@ -1,0 +1,334 @@
+"""The benchmark harness (paper Tables 1 / 3; METHOD.md §7–8, E1).
+
+Every (task, method, seed) *cell* is trained and then evaluated: each saved checkpoint
+is evaluated with the same protocol (10 episodes seeded 0…9, target = the training
+data's max return in the run's return-token units; Doctor with the double check in
+alignment mode, MTM with its single return token, DT with its own evaluation), and the
+cell's result — every checkpoint's score, the last and the best checkpoint, the
+dataset hash, config, seed, code version, wall times, the machine — is written to
+``out/cells/<task>__<method>__s<seed>.json``. A cell whose JSON exists is skipped; a
+cell stopped mid-training resumes from its checkpoint, and checkpoint evaluations
+already done are reused (``out/runs/<cell>/eval/bench_*.json``).
+
+Cells run through an executor: ``local`` (sequential, in this process) or ``ray``
+(each cell a Ray task with one CPU, or one GPU with ``device="cuda"``, on a local or
+remote Ray cluster; the output folder must be shared with the workers).
+:func:`report` rebuilds ``benchmark.md`` / ``benchmark.json`` from the cell JSONs.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import platform
+import time
+from collections.abc import Sequence
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any, Literal
+
+import numpy as np
+
+from doctor_rl.files import write_json, write_text_atomic
+from doctor_rl.provenance import code_version, package_versions
+from doctor_rl.tasks import LOCAL_LABEL
+
+BENCHMARK_METHODS = ("doctor", "mtm", "dt")
+Executor = Literal["local", "ray"]
+
+
+@dataclass(frozen=True)
+class Cell:
+    task: str
+    method: str
+    seed: int
+    preset: str = "cpu"
+    episodes: int = 10  # evaluation episodes per checkpoint, seeded 0…episodes−1
+    num_candidates: int = 64  # Doctor's N at evaluation
+    overrides: dict[str, Any] = field(default_factory=dict)  # TrainConfig fields
+
+    @property
+    def name(self) -> str:
+        return f"{self.task}__{self.method}__s{self.seed}"
+
+    def to_dict(self) -> dict[str, Any]:
+        return asdict(self)
+
+
+def machine() -> dict[str, Any]:
+    import torch
+
+    info: dict[str, Any] = {
+        "platform": platform.platform(),
+        "processor": platform.processor() or platform.machine(),
+        "cpu_count": os.cpu_count(),
+        "python": platform.python_version(),
+        "torch_threads": torch.get_num_threads(),
+    }
+    if torch.cuda.is_available():
+        info["gpu"] = torch.cuda.get_device_name(0)
+    return info
+
+
+def _checkpoint_folders(run_dir: Path) -> list[Path]:
+    return sorted(
+        p for p in (run_dir / "checkpoints").glob("step_*") if (p / "state.json").is_file()
+    )
+
+
+def run_cell(cell: Cell, out: Path, progress: bool = False) -> dict[str, Any]:
+    """Train (or resume) and evaluate one cell; returns (and writes) its result."""
+    from doctor_rl.agent import load
+    from doctor_rl.checkpoint import latest_checkpoint
+    from doctor_rl.config import preset
+    from doctor_rl.data.loaders import load as load_dataset
+    from doctor_rl.double_check import DoubleCheckConfig
+    from doctor_rl.evaluate import evaluate
+    from doctor_rl.train import Trainer
+
+    path = out / "cells" / f"{cell.name}.json"
+    if path.exists():
+        finished: dict[str, Any] = json.loads(path.read_text())
+        return finished
+    if cell.method not in BENCHMARK_METHODS:
+        raise ValueError(f"unknown method '{cell.method}' ({', '.join(BENCHMARK_METHODS)})")
+    config = preset(
+        cell.preset,
+        task=cell.task,
+        method=cell.method,  # type: ignore[arg-type]
+        seed=cell.seed,
+        **cell.overrides,
+    )
+    run_dir = out / "runs" / cell.name
+    existing = latest_checkpoint(run_dir)
+    resumed_from = int(existing.name.split("_")[1]) if existing is not None else None
+    started = time.perf_counter()
+    train_wall = 0.0
+    if resumed_from is None or resumed_from < config.steps:
+        dataset = load_dataset(config.dataset or config.task, task=config.task)
+        Trainer(config, run_dir, dataset=dataset, progress=progress).train(
+            resume=existing is not None
+        )
+        train_wall = time.perf_counter() - started
+    check = DoubleCheckConfig(num_candidates=cell.num_candidates, mode="alignment")
+    scores = []
+    eval_started = time.perf_counter()
+    for folder in _checkpoint_folders(run_dir):
+        tag = f"N{cell.num_candidates}_ep{cell.episodes}"
+        cache = run_dir / "eval" / f"bench_{folder.name}_{tag}.json"
+        if cache.exists():
+            payload = json.loads(cache.read_text())
+        else:
+            agent = load(folder)
+            target = agent.normalization.dataset_return_max
+            payload = evaluate(agent, target, cell.episodes, seed=0, double_check=check).payload
+            cache.parent.mkdir(parents=True, exist_ok=True)
+            write_json(cache, payload)
+        scores.append(
+            {
+                "step": int(folder.name.split("_")[1]),
+                "target_return": payload["target_return"],
+                "return_mean": payload["return_mean"],
+                "return_std": payload["return_std"],
+                "normalized_mean": payload["normalized_mean"],
+                "normalized_std": payload["normalized_std"],
+                "returns": payload["returns"],
+            }
+        )
+    eval_wall = time.perf_counter() - eval_started
+    dataset_record = json.loads((run_dir / "dataset.json").read_text())
+    result = {
+        "cell": cell.to_dict(),
+        "run": str(run_dir),
+        "config": config.to_dict(),
+        "dataset": {k: dataset_record.get(k) for k in ("spec", "source", "content_hash", "label")},
+        "checkpoints": scores,
+        "last": scores[-1],
+        "best": max(scores, key=lambda s: s["normalized_mean"]),
+        "resumed_from_step": resumed_from,
+        "train_wall_s": round(train_wall, 1),
+        "eval_wall_s": round(eval_wall, 1),
+        "reference": payload["reference"],
+        "code_version": code_version(),
+        "package_versions": package_versions(),
+        "machine": machine(),
+    }
+    path.parent.mkdir(parents=True, exist_ok=True)
+    write_json(path, result)
+    written: dict[str, Any] = json.loads(path.read_text())  # as a later call reads it back
+    return written
+
+
+def run_cells(
+    cells: Sequence[Cell],
+    out: Path,
+    executor: Executor = "local",
+    address: str | None = None,
+    progress: bool = True,
+) -> list[dict[str, Any]]:
+    if executor == "local":
+        results = []
+        for index, cell in enumerate(cells):
+            if progress:
+                print(f"[{index + 1}/{len(cells)}] {cell.name}", flush=True)
+            results.append(run_cell(cell, out, progress=progress))
+        return results
+    if executor != "ray":
+        raise ValueError(f"executor must be local or ray, got {executor!r}")
+    try:
+        import ray
+    except ImportError as exc:
+        raise ImportError("--executor ray needs `pip install doctor-rl[ray]`") from exc
+    started_here = not ray.is_initialized()
+    if started_here:
+        ray.init(address=address, include_dashboard=False, log_to_driver=progress)
+    try:
+        tasks = []
+        for cell in cells:
+            gpus = 1 if str(cell.overrides.get("device", "cpu")).startswith("cuda") else 0
+            remote = ray.remote(num_cpus=1, num_gpus=gpus)(run_cell)
+            tasks.append(remote.remote(cell, out.resolve(), False))
+        gathered: list[dict[str, Any]] = ray.get(tasks)
+    finally:
+        if started_here:
+            ray.shutdown()
+    return gathered
+
+
+def run_benchmark(
+    tasks: Sequence[str],
+    methods: Sequence[str],
+    seeds: Sequence[int],
+    out: Path,
+    *,
+    preset_name: str = "cpu",
+    episodes: int = 10,
+    num_candidates: int = 64,
+    executor: Executor = "local",
+    address: str | None = None,
+    progress: bool = True,
+    command: str = "",
+    **overrides: Any,
+) -> dict[str, Any]:
+    for method in methods:
+        if method not in BENCHMARK_METHODS:
+            raise ValueError(f"unknown method '{method}' ({', '.join(BENCHMARK_METHODS)})")
+    if executor == "ray" and "threads" not in overrides:
+        overrides["threads"] = 1  # one CPU per Ray task
+    cells = [
+        Cell(task, method, seed, preset_name, episodes, num_candidates, dict(overrides))
+        for task in tasks
+        for method in methods
+        for seed in seeds
+    ]
+    out.mkdir(parents=True, exist_ok=True)
+    started = time.perf_counter()
+    run_cells(cells, out, executor, address, progress)
+    runs = out / "commands.json"
+    history = json.loads(runs.read_text())["commands"] if runs.exists() else []
+    history.append(
+        {"command": command, "wall_s": round(time.perf_counter() - started, 1), "cells": len(cells)}
+    )
+    write_json(runs, {"commands": history})
+    return report(out)
+
+
+def _mean_std(values: Sequence[float]) -> tuple[float, float]:
+    array = np.asarray(values, dtype=np.float64)
+    return float(array.mean()), float(array.std())
+
+
+def report(out: Path) -> dict[str, Any]:
+    """Rebuild ``benchmark.json`` and ``benchmark.md`` from ``out/cells/*.json``."""
+    paths = sorted((out / "cells").glob("*.json"))
+    if not paths:
+        raise FileNotFoundError(f"{out}/cells holds no cell results; run `doctor-rl benchmark`")
+    cells = [json.loads(p.read_text()) for p in paths]
+    tasks = list(dict.fromkeys(c["cell"]["task"] for c in cells))
+    methods = [m for m in BENCHMARK_METHODS if any(c["cell"]["method"] == m for c in cells)]
+    table: dict[str, dict[str, dict[str, Any]]] = {}
+    for task in tasks:
+        for method in methods:
+            mine = [c for c in cells if c["cell"]["task"] == task and c["cell"]["method"] == method]
+            if not mine:
+                continue
+            entry: dict[str, Any] = {"seeds": sorted(c["cell"]["seed"] for c in mine)}
+            for which in ("last", "best"):
+                mean, std = _mean_std([c[which]["normalized_mean"] for c in mine])
+                entry[which] = {"mean": round(mean, 2), "std": round(std, 2)}
+            entry["train_wall_s"] = round(float(np.mean([c["train_wall_s"] for c in mine])), 1)
+            entry["eval_wall_s"] = round(float(np.mean([c["eval_wall_s"] for c in mine])), 1)
+            entry["dataset_hash"] = mine[0]["dataset"]["content_hash"]
+            entry["label"] = mine[0]["dataset"].get("label")
+            table.setdefault(task, {})[method] = entry
+    commands = out / "commands.json"
+    summary = {
+        "tasks": tasks,
+        "methods": methods,
+        "table": table,
+        "commands": json.loads(commands.read_text())["commands"] if commands.exists() else [],
+        "cells": [p.name for p in paths],
+        "code_versions": sorted({c["code_version"] for c in cells}),
+        "machine": cells[0]["machine"],
+    }
+    write_json(out / "benchmark.json", summary)
+    write_text_atomic(out / "benchmark.md", format_table(summary))
+    return summary
+
+
+def format_table(summary: dict[str, Any]) -> str:
+    methods, tasks, table = summary["methods"], summary["tasks"], summary["table"]
+    lines: list[str] = []
+    for which, title in (("last", "last checkpoint"), ("best", "best checkpoint")):
+        lines += [
+            f"Normalised score, {title} (mean ± std over seeds; 10 episodes per checkpoint):",
+            "",
+            "| task | " + " | ".join(methods) + " |",
+            "|" + "---|" * (len(methods) + 1),
+        ]
+        sums = dict.fromkeys(methods, 0.0)
+        complete = dict.fromkeys(methods, True)
+        for task in tasks:
+            cells = []
+            for method in methods:
+                entry = table[task].get(method)
+                if entry is None:
+                    cells.append("–")
+                    complete[method] = False
+                    continue
+                sums[method] += entry[which]["mean"]
+                seeds = len(entry["seeds"])
+                cells.append(f"{entry[which]['mean']:.1f} ± {entry[which]['std']:.1f} ({seeds})")
+            lines.append(f"| {task} | " + " | ".join(cells) + " |")
+        lines.append(
+            "| **Sum** | "
+            + " | ".join(f"{sums[m]:.1f}" if complete[m] else "–" for m in methods)
+            + " |"
+        )
+        lines.append("")
+    lines += ["(n) = seeds. Wall time per cell, mean (train + evaluation of every checkpoint):", ""]
+    lines += ["| task | method | train s | eval s | dataset hash |", "|---|---|---|---|---|"]
+    local = False
+    for task in tasks:
+        for method, entry in table[task].items():
+            local = local or entry.get("label") == LOCAL_LABEL
+            lines.append(
+                f"| {task} | {method} | {entry['train_wall_s']:.0f} | {entry['eval_wall_s']:.0f} "
+                f"| `{str(entry['dataset_hash'])[:12]}` |"
+            )
+    lines.append("")
+    if local:
+        lines.append(
+            "Scores on locally built D4RL-style data are comparable inside doctor-rl only, "
+            "not with published D4RL numbers."
+        )
+        lines.append("")
+    m = summary["machine"]
+    lines.append(
+        f"Machine: {m.get('processor')}, {m.get('cpu_count')} CPUs"
+        + (f", {m['gpu']}" if m.get("gpu") else "")
+        + f"; code {', '.join(summary['code_versions'])}."
+    )
+    for entry in summary["commands"]:
+        lines.append(f"Command: `{entry['command']}` ({entry['cells']} cells, {entry['wall_s']} s)")
+    return "\n".join(lines) + "\n"

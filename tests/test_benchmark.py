@@ -1,0 +1,140 @@
+"""The benchmark harness: cells, resume, the report, the Ray executor."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import pytest
+from typer.testing import CliRunner
+
+from doctor_rl.cli import app
+from doctor_rl.config import preset
+from doctor_rl.experiments.benchmark import Cell, format_table, report, run_cell, run_cells
+from doctor_rl.train import Trainer
+
+FAST = ["--preset", "tiny", "--seeds", "1", "--episodes", "2", "--num-candidates", "2", "--quiet"]
+
+
+@pytest.fixture()
+def maze_data(minari_root: Path) -> Path:
+    runner = CliRunner()
+    built = runner.invoke(app, ["data", "build", "maze2d-umaze", "--steps", "2000", "--quiet"])
+    assert built.exit_code == 0, built.output
+    return minari_root
+
+
+def test_two_cell_benchmark_and_report(maze_data: Path, tmp_path: Path) -> None:
+    out = tmp_path / "bench"
+    runner = CliRunner()
+    done = runner.invoke(app, ["benchmark", "--methods", "doctor,dt", "--out", str(out), *FAST])
+    assert done.exit_code == 0, done.output
+    cells = sorted(p.name for p in (out / "cells").glob("*.json"))
+    assert cells == ["maze2d-umaze__doctor__s0.json", "maze2d-umaze__dt__s0.json"]
+    doctor = json.loads((out / "cells" / cells[0]).read_text())
+    assert [c["step"] for c in doctor["checkpoints"]] == [3, 6]  # tiny: a checkpoint every 3
+    assert doctor["last"]["step"] == 6
+    assert doctor["best"]["normalized_mean"] == max(
+        c["normalized_mean"] for c in doctor["checkpoints"]
+    )
+    assert len(doctor["last"]["returns"]) == 2 and doctor["dataset"]["content_hash"]
+    assert doctor["config"]["method"] == "doctor" and doctor["resumed_from_step"] is None
+    table = (out / "benchmark.md").read_text()
+    assert "| **Sum** |" in table and "best checkpoint" in table
+    summary = json.loads((out / "benchmark.json").read_text())
+    assert summary["table"]["maze2d-umaze"]["doctor"]["last"]["mean"] == pytest.approx(
+        doctor["last"]["normalized_mean"], abs=0.01
+    )
+    # A finished cell is skipped, and `report` rebuilds the table from the JSONs alone.
+    (out / "benchmark.md").unlink()
+    rebuilt = runner.invoke(app, ["report", str(out)])
+    assert rebuilt.exit_code == 0, rebuilt.output
+    assert (out / "benchmark.md").read_text() == table
+    empty = runner.invoke(app, ["report", str(tmp_path / "nothing")])
+    assert empty.exit_code == 2 and "no cell results" in empty.output
+    unknown = runner.invoke(app, ["benchmark", "--methods", "ppo", "--out", str(out), *FAST])
+    assert unknown.exit_code == 2 and "unknown method" in unknown.output
+
+
+def test_a_cell_killed_mid_run_is_resumed(maze_data: Path, tmp_path: Path) -> None:
+    cell = Cell("maze2d-umaze", "doctor", 0, "tiny", episodes=2, num_candidates=2)
+    out = tmp_path / "bench"
+    Trainer(preset("tiny", seed=0), out / "runs" / cell.name, progress=False).train(until=3)
+    result = run_cell(cell, out)
+    assert result["resumed_from_step"] == 3 and result["last"]["step"] == 6
+    metrics = (out / "runs" / cell.name / "metrics.csv").read_text().splitlines()
+    assert [int(line.split(",")[0]) for line in metrics[1:]] == [1, 2, 3, 4, 5, 6]
+    again = run_cell(cell, out)  # finished: read back, not redone
+    assert again == result
+
+
+def test_report_sums_and_marks_local_data(tmp_path: Path) -> None:
+    def cell(task: str, method: str, seed: int, last: float, best: float) -> dict[str, object]:
+        score = {"normalized_mean": last, "step": 2}
+        return {
+            "cell": {"task": task, "method": method, "seed": seed},
+            "last": score,
+            "best": {"normalized_mean": best, "step": 1},
+            "train_wall_s": 10.0,
+            "eval_wall_s": 2.0,
+            "dataset": {"content_hash": "ab" * 32, "label": "D4RL-style (local)"},
+            "code_version": "abc",
+            "machine": {"processor": "x86_64", "cpu_count": 2},
+        }
+
+    (tmp_path / "cells").mkdir()
+    for i, args in enumerate(
+        [
+            ("a", "doctor", 0, 10.0, 20.0),
+            ("a", "doctor", 1, 30.0, 40.0),
+            ("b", "doctor", 0, 5.0, 6.0),
+        ]
+    ):
+        (tmp_path / "cells" / f"{i}.json").write_text(json.dumps(cell(*args)))
+    summary = report(tmp_path)
+    assert summary["table"]["a"]["doctor"]["last"] == {"mean": 20.0, "std": 10.0}
+    text = format_table(summary)
+    assert "| a | 20.0 ± 10.0 (2) |" in text and "| **Sum** | 25.0 |" in text
+    assert "| **Sum** | 36.0 |" in text  # best: 30 + 6
+    assert "comparable inside doctor-rl only" in text
+
+
+def test_ray_executor_runs_two_cells(maze_data: Path, tmp_path: Path) -> None:
+    ray = pytest.importorskip("ray", reason="Ray is not installed (pip install doctor-rl[ray])")
+    try:
+        ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False)
+    except Exception as exc:  # pragma: no cover - depends on the machine
+        pytest.skip(f"Ray cannot start here: {exc}")
+    try:
+        cells = [
+            Cell("maze2d-umaze", m, 0, "tiny", 2, 2, {"threads": 1}) for m in ("doctor", "mtm")
+        ]
+        results = run_cells(cells, tmp_path / "bench", executor="ray", progress=False)
+    finally:
+        ray.shutdown()
+    assert [r["cell"]["method"] for r in results] == ["doctor", "mtm"]
+    assert all((tmp_path / "bench" / "cells" / f"{c.name}.json").exists() for c in cells)
+
+
+def test_compute_table_has_every_row(tmp_path: Path) -> None:
+    from doctor_rl.experiments.compute import run_compute
+
+    summary = run_compute(
+        tmp_path,
+        task="maze2d-umaze",
+        preset_name="tiny",
+        batch_sizes=[16],
+        num_candidates=[4, 1],
+        repeats=1,
+        warmup=0,
+    )
+    rows = {(r["method"], r["what"], r.get("batch", r.get("candidates"))) for r in summary["rows"]}
+    assert rows == {
+        ("doctor", "train step", 16), ("doctor", "train step", 8),
+        ("doctor", "inference step", "N = 4"), ("doctor", "inference step", "N = 1"),
+        ("mtm", "train step", 16), ("mtm", "train step", 8), ("mtm", "inference step", "–"),
+        ("dt", "train step", 16), ("dt", "train step", 8), ("dt", "inference step", "–"),
+    }  # fmt: skip
+    assert all(r["mean_ms"] > 0 for r in summary["rows"])
+    assert "| doctor | inference step | N = 4 |" in (tmp_path / "compute.md").read_text()
+    assert summary["machine"]["cpu_count"] and not list(tmp_path.glob("checkpoints"))
