@@ -138,3 +138,21 @@ def test_compute_table_has_every_row(tmp_path: Path) -> None:
     assert all(r["mean_ms"] > 0 for r in summary["rows"])
     assert "| doctor | inference step | N = 4 |" in (tmp_path / "compute.md").read_text()
     assert summary["machine"]["cpu_count"] and not list(tmp_path.glob("checkpoints"))
+
+
+def test_d3rlpy_baselines_train_in_their_own_environment(maze_data: Path, tmp_path: Path) -> None:
+    from doctor_rl.baselines.d3rlpy_adapter import d3rlpy_python
+
+    try:
+        d3rlpy_python()
+    except FileNotFoundError as exc:
+        pytest.skip(str(exc))
+    out = tmp_path / "bench"
+    for method in ("bc", "iql"):
+        result = run_cell(Cell("maze2d-umaze", method, 0, "tiny", episodes=2), out)
+        assert [c["step"] for c in result["checkpoints"]] == [3, 6]
+        assert len(result["last"]["returns"]) == 2 and result["config"]["method"] == method
+        assert result["dataset"]["content_hash"]
+    log = (out / "runs" / "maze2d-umaze__iql__s0" / "worker.log").read_text()
+    assert "step" in log
+    assert not (out / "runs" / "maze2d-umaze__iql__s0" / "data.npz").exists()

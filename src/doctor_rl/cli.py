@@ -23,6 +23,8 @@ data_app = typer.Typer(
 app.add_typer(data_app, name="data")
 experiment_app = typer.Typer(help="The paper's experiments (E2–E6).", no_args_is_help=True)
 app.add_typer(experiment_app, name="experiment")
+baselines_app = typer.Typer(help="Baselines from other libraries (d3rlpy).", no_args_is_help=True)
+app.add_typer(baselines_app, name="baselines")
 
 F = TypeVar("F", bound=Callable[..., Any])
 
@@ -605,7 +607,9 @@ def experiment_online(
 @_clean_errors
 def benchmark_command(
     tasks: Annotated[str, typer.Option(help="Comma-separated task names.")] = "maze2d-umaze",
-    methods: Annotated[str, typer.Option(help="Comma-separated: doctor,mtm,dt.")] = "doctor,mtm,dt",
+    methods: Annotated[
+        str, typer.Option(help="Comma-separated: doctor,mtm,dt,iql,cql,td3bc,bc.")
+    ] = "doctor,mtm,dt",
     seeds: Annotated[int, typer.Option(help="Seeds 0..S-1 per (task, method).")] = 3,
     preset_name: Annotated[str, typer.Option("--preset")] = "cpu",
     out: Annotated[str, typer.Option(help="Output folder (cells, runs, table).")] = "results/bench",
@@ -690,6 +694,24 @@ def experiment_compute(
         command="doctor-rl " + " ".join(sys.argv[1:]),
     )
     typer.echo(format_compute(summary))
+
+
+@baselines_app.command("setup-d3rlpy")
+@_clean_errors
+def setup_d3rlpy(
+    path: Annotated[
+        str | None, typer.Option(help="Where to create the venv (default ~/.cache/doctor-rl).")
+    ] = None,
+) -> None:
+    """Create d3rlpy's own virtual environment (it pins gymnasium 1.0, we need ≥ 1.2)."""
+    from pathlib import Path
+
+    from doctor_rl.baselines.d3rlpy_adapter import DEFAULT_VENV, setup_venv
+
+    python = setup_venv(Path(path) if path else DEFAULT_VENV)
+    typer.echo(f"d3rlpy environment ready: {python}")
+    if path:
+        typer.echo(f"use it with: export DOCTOR_RL_D3RLPY_PYTHON={python}")
 
 
 @app.command("tasks")

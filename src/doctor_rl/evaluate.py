@@ -13,16 +13,33 @@ import time
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, Protocol
 
 import numpy as np
 
-from doctor_rl.agent import Agent
 from doctor_rl.double_check import BatchedDoctorPolicy, DoubleCheckConfig
 from doctor_rl.envs import make_env
 from doctor_rl.files import write_json
 from doctor_rl.provenance import code_version
-from doctor_rl.tasks import LOCAL_LABEL
+from doctor_rl.tasks import LOCAL_LABEL, Task
+
+
+class EvaluatedAgent(Protocol):
+    """What the evaluator needs of an agent: :class:`doctor_rl.agent.Agent`, or a
+    baseline from another library (``doctor_rl.baselines.d3rlpy_adapter``)."""
+
+    checkpoint: Path
+    dataset_record: dict[str, Any]
+
+    @property
+    def task(self) -> Task: ...
+
+    @property
+    def config(self) -> Any: ...  # .discount, .method, .to_dict()
+
+    def batched_policy(
+        self, target_returns: np.ndarray, double_check: Any = None, seed: int = 0
+    ) -> Any: ...
 
 
 @dataclass
@@ -49,7 +66,7 @@ class EvalResult:
 
 
 def evaluate(
-    agent: Agent,
+    agent: EvaluatedAgent,
     target_return: float,
     episodes: int = 10,
     seed: int = 0,
@@ -62,7 +79,7 @@ def evaluate(
 
 
 def evaluate_targets(
-    agent: Agent,
+    agent: EvaluatedAgent,
     target_returns: Sequence[float],
     episodes: int = 10,
     seed: int = 0,
@@ -112,6 +129,8 @@ def evaluate_targets(
         bar.close()
     for env in envs:
         env.close()
+    if hasattr(policy, "close"):  # a policy served by another process
+        policy.close()
     wall = time.perf_counter() - started
     reference = task.reference()
     results = []
@@ -136,7 +155,7 @@ def evaluate_targets(
 
 
 def _result(
-    agent: Agent,
+    agent: EvaluatedAgent,
     policy: Any,
     target_return: float,
     episodes: int,

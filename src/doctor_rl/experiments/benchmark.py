@@ -33,7 +33,7 @@ from doctor_rl.files import write_json, write_text_atomic
 from doctor_rl.provenance import code_version, package_versions
 from doctor_rl.tasks import LOCAL_LABEL
 
-BENCHMARK_METHODS = ("doctor", "mtm", "dt")
+BENCHMARK_METHODS = ("doctor", "mtm", "dt", "iql", "cql", "td3bc", "bc")
 Executor = Literal["local", "ray"]
 
 
@@ -76,22 +76,12 @@ def _checkpoint_folders(run_dir: Path) -> list[Path]:
     )
 
 
-def run_cell(cell: Cell, out: Path, progress: bool = False) -> dict[str, Any]:
-    """Train (or resume) and evaluate one cell; returns (and writes) its result."""
-    from doctor_rl.agent import load
+def _train_ours(cell: Cell, run_dir: Path, progress: bool) -> tuple[Any, int | None, list[Path]]:
     from doctor_rl.checkpoint import latest_checkpoint
     from doctor_rl.config import preset
     from doctor_rl.data.loaders import load as load_dataset
-    from doctor_rl.double_check import DoubleCheckConfig
-    from doctor_rl.evaluate import evaluate
     from doctor_rl.train import Trainer
 
-    path = out / "cells" / f"{cell.name}.json"
-    if path.exists():
-        finished: dict[str, Any] = json.loads(path.read_text())
-        return finished
-    if cell.method not in BENCHMARK_METHODS:
-        raise ValueError(f"unknown method '{cell.method}' ({', '.join(BENCHMARK_METHODS)})")
     config = preset(
         cell.preset,
         task=cell.task,
@@ -99,34 +89,77 @@ def run_cell(cell: Cell, out: Path, progress: bool = False) -> dict[str, Any]:
         seed=cell.seed,
         **cell.overrides,
     )
-    run_dir = out / "runs" / cell.name
     existing = latest_checkpoint(run_dir)
     resumed_from = int(existing.name.split("_")[1]) if existing is not None else None
-    started = time.perf_counter()
-    train_wall = 0.0
     if resumed_from is None or resumed_from < config.steps:
         dataset = load_dataset(config.dataset or config.task, task=config.task)
         Trainer(config, run_dir, dataset=dataset, progress=progress).train(
             resume=existing is not None
         )
-        train_wall = time.perf_counter() - started
+    return config, resumed_from, _checkpoint_folders(run_dir)
+
+
+def _train_d3rlpy(cell: Cell, run_dir: Path) -> tuple[Any, None, list[Path]]:
+    """d3rlpy baselines get the preset's step count and checkpoint interval."""
+    from doctor_rl.baselines.d3rlpy_adapter import BaselineConfig, checkpoints, train_d3rlpy
+    from doctor_rl.config import preset
+    from doctor_rl.data.loaders import load as load_dataset
+
+    ours = preset(cell.preset, task=cell.task, seed=cell.seed, **cell.overrides)
+    config = BaselineConfig(
+        task=cell.task,
+        method=cell.method,
+        seed=cell.seed,
+        steps=ours.steps,
+        checkpoint_every=ours.checkpoint_every,
+        dataset=ours.dataset,
+        threads=ours.threads,
+        device=ours.device,
+    )
+    if not checkpoints(run_dir) or checkpoints(run_dir)[-1].stem != f"step_{config.steps:08d}":
+        dataset = load_dataset(config.dataset or config.task, task=config.task)
+        train_d3rlpy(config, run_dir, dataset)
+    return config, None, checkpoints(run_dir)
+
+
+def run_cell(cell: Cell, out: Path, progress: bool = False) -> dict[str, Any]:
+    """Train (or resume) and evaluate one cell; returns (and writes) its result."""
+    from doctor_rl.agent import load
+    from doctor_rl.baselines.d3rlpy_adapter import D3RLPY_METHODS, D3rlpyAgent
+    from doctor_rl.double_check import DoubleCheckConfig
+    from doctor_rl.evaluate import EvaluatedAgent, evaluate
+
+    path = out / "cells" / f"{cell.name}.json"
+    if path.exists():
+        finished: dict[str, Any] = json.loads(path.read_text())
+        return finished
+    if cell.method not in BENCHMARK_METHODS:
+        raise ValueError(f"unknown method '{cell.method}' ({', '.join(BENCHMARK_METHODS)})")
+    run_dir = out / "runs" / cell.name
+    started = time.perf_counter()
+    external = cell.method in D3RLPY_METHODS
+    if external:
+        config, resumed_from, saved = _train_d3rlpy(cell, run_dir)
+    else:
+        config, resumed_from, saved = _train_ours(cell, run_dir, progress)
+    train_wall = time.perf_counter() - started
     check = DoubleCheckConfig(num_candidates=cell.num_candidates, mode="alignment")
     scores = []
     eval_started = time.perf_counter()
-    for folder in _checkpoint_folders(run_dir):
+    for folder in saved:
         tag = f"N{cell.num_candidates}_ep{cell.episodes}"
-        cache = run_dir / "eval" / f"bench_{folder.name}_{tag}.json"
+        cache = run_dir / "eval" / f"bench_{folder.stem}_{tag}.json"
         if cache.exists():
             payload = json.loads(cache.read_text())
         else:
-            agent = load(folder)
-            target = agent.normalization.dataset_return_max
+            agent: EvaluatedAgent = D3rlpyAgent.load(folder) if external else load(folder)
+            target = agent.normalization.dataset_return_max  # type: ignore[attr-defined]
             payload = evaluate(agent, target, cell.episodes, seed=0, double_check=check).payload
             cache.parent.mkdir(parents=True, exist_ok=True)
             write_json(cache, payload)
         scores.append(
             {
-                "step": int(folder.name.split("_")[1]),
+                "step": int(folder.stem.split("_")[1]),
                 "target_return": payload["target_return"],
                 "return_mean": payload["return_mean"],
                 "return_std": payload["return_std"],
