@@ -41,12 +41,18 @@ EXPLORE_LABELS = {
 }
 
 
-def _finished(run_dir: Path, env_steps: int) -> bool:
+def _finished(run_dir: Path, config: FinetuneConfig) -> bool:
+    """Whether ``run_dir`` holds this config's run, done; a run with other settings
+    is an error (the table would mislabel it)."""
     latest = latest_checkpoint(run_dir)
     if latest is None or not (run_dir / "finetune_summary.json").exists():
         return False
+    saved = json.loads((run_dir / "finetune.json").read_text())["config"]
+    free = {"env_steps": 0, "threads": None}
+    if {**saved, **free} != {**config.to_dict(), **free}:
+        raise ValueError(f"{run_dir} was fine-tuned with other settings than these")
     state = json.loads((latest / "state.json").read_text())
-    return int(state["env_steps"]) >= env_steps
+    return int(state["env_steps"]) >= config.env_steps
 
 
 def run_online(
@@ -88,7 +94,7 @@ def run_online(
             run_dir = out / "runs" / f"doctor-s{seed}-{rule}"
             ft_config = FinetuneConfig(**{**base.to_dict(), "explore": rule, "seed": seed})
             tick = time.perf_counter()
-            if not _finished(run_dir, ft_config.env_steps):
+            if not _finished(run_dir, ft_config):
                 tuner = FineTuner(offline_dir, run_dir, ft_config, dataset=data, progress=progress)
                 tuner.run(resume=latest_checkpoint(run_dir) is not None)
             timings[f"finetune s{seed} {rule}"] = round(time.perf_counter() - tick, 1)
