@@ -17,6 +17,7 @@ from typing import Any, Protocol
 
 import numpy as np
 
+from doctor_rl.doctor import Normalization
 from doctor_rl.double_check import BatchedDoctorPolicy, DoubleCheckConfig
 from doctor_rl.envs import make_env
 from doctor_rl.files import write_json
@@ -30,6 +31,7 @@ class EvaluatedAgent(Protocol):
 
     checkpoint: Path
     dataset_record: dict[str, Any]
+    normalization: Normalization
 
     @property
     def task(self) -> Task: ...

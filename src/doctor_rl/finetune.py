@@ -106,6 +106,12 @@ class FinetuneConfig:
     def to_dict(self) -> dict[str, Any]:
         return dataclasses.asdict(self)
 
+    def same_run(self, saved: dict[str, Any]) -> bool:
+        """Whether ``saved`` (a ``finetune.json`` config) is this run's config; what a
+        resume may change (the step budget, the thread count) is left out."""
+        free = dict.fromkeys(("env_steps", "threads"))
+        return {**saved, **free} == {**self.to_dict(), **free}
+
     def check(self) -> None:
         if self.explore not in EXPLORE_RULES:
             raise ValueError(f"explore must be one of {', '.join(EXPLORE_RULES)}: {self.explore!r}")
@@ -140,34 +146,15 @@ class TrajectoryBuffer:
         """The online episodes as flat tensors (``buffer.*`` in a checkpoint)."""
         if not self.online:
             return {}
-        flat = EpisodeDataset.from_episodes(self.online)
-        assert flat.final_observations is not None
-        arrays = {
-            "observations": flat.observations,
-            "actions": flat.actions,
-            "rewards": flat.rewards,
-            "terminations": flat.terminations,
-            "truncations": flat.truncations,
-            "episode_starts": flat.episode_starts,
-            "final_observations": flat.final_observations,
-        }
+        arrays = EpisodeDataset.from_episodes(self.online).arrays()
         return {f"buffer.{k}": torch.from_numpy(np.ascontiguousarray(v)) for k, v in arrays.items()}
 
     def restore_online(self, tensors: dict[str, torch.Tensor]) -> None:
         if "buffer.rewards" not in tensors:
             self.online = []
             return
-        a = {k[len("buffer.") :]: v.numpy() for k, v in tensors.items()}
-        flat = EpisodeDataset(
-            observations=a["observations"],
-            actions=a["actions"],
-            rewards=a["rewards"],
-            terminations=a["terminations"],
-            truncations=a["truncations"],
-            episode_starts=a["episode_starts"],
-            final_observations=a["final_observations"],
-        )
-        self.online = flat.episodes()
+        arrays = {k[len("buffer.") :]: v.numpy() for k, v in tensors.items()}
+        self.online = EpisodeDataset.from_arrays(arrays).episodes()
 
 
 # ---------------------------------------------------------------------- one episode
@@ -266,25 +253,23 @@ class FineTuner:
             config.eval_target if config.eval_target is not None else norm.dataset_return_max
         )
         self.buffer = TrajectoryBuffer(dataset, config.top_fraction)
+        initial = self.buffer.dataset()
         self.trainer = Trainer(
-            self.train_config,
-            self.out,
-            dataset=self.buffer.dataset(),
-            progress=False,
-            normalization=norm,
+            self.train_config, self.out, dataset=initial, progress=False, normalization=norm
         )
         trainer = self.trainer
         load_checkpoint(self.offline.checkpoint, trainer.model, trainer.target, trainer.optimizers)
         self.sample_rng = np.random.default_rng([config.seed, 3])
         self.trainer.mask_rng = np.random.default_rng([config.seed, 4])
-        self._rebuild_sampler()
+        self._rebuild_sampler(initial)
         self.env_steps = 0
         self.episodes = 0
         self.trainer.step = 0  # gradient updates since fine-tuning began
 
     # ------------------------------------------------------------------ pieces
-    def _rebuild_sampler(self) -> None:
-        self.trainer.dataset = self.buffer.dataset()
+    def _rebuild_sampler(self, dataset: EpisodeDataset | None = None) -> None:
+        """Windows from the buffer as it is now (``dataset``: the buffer's, already built)."""
+        self.trainer.dataset = self.buffer.dataset() if dataset is None else dataset
         self.trainer.sampler = WindowSampler(
             self.trainer.dataset,
             self.trainer.context,
@@ -374,10 +359,8 @@ class FineTuner:
         record = self._record()
         if existing is not None:
             saved = json.loads((self.out / "finetune.json").read_text())
-            free = {"env_steps": 0, "threads": None}
-            if {**saved["config"], **free} != {**record["config"], **free} or saved[
-                "offline_checkpoint"
-            ] != record["offline_checkpoint"]:
+            same_offline = saved["offline_checkpoint"] == record["offline_checkpoint"]
+            if not (self.config.same_run(saved["config"]) and same_offline):
                 raise ValueError(
                     f"{self.out}/finetune.json differs from this run's settings; resume with the "
                     "same offline run and config (only --env-steps and --threads may change)"
@@ -431,11 +414,7 @@ class FineTuner:
         return row
 
     def _evaluated(self, env_steps: int) -> bool:
-        path = self.out / "evaluations.csv"
-        if not path.exists():
-            return False
-        with path.open() as f:
-            return any(int(row["env_steps"]) == env_steps for row in csv.DictReader(f))
+        return any(row["env_steps"] == env_steps for row in read_csv(self.out / "evaluations.csv"))
 
     # ------------------------------------------------------------------ run
     def run(self, resume: bool = False, until_episodes: int | None = None) -> dict[str, Any]:

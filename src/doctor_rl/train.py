@@ -89,6 +89,17 @@ def batch_to_tensors(
     }
 
 
+def dataset_record(dataset: EpisodeDataset, spec: str) -> dict[str, Any]:
+    """What a run folder's ``dataset.json`` says of its training data."""
+    return {
+        "spec": spec,
+        "source": dataset.source,
+        "content_hash": dataset.content_hash(),
+        "return_stats": dataset.return_stats(),
+        "label": dataset.metadata.get("doctor_rl", {}).get("label"),
+    }
+
+
 def truncate_csv(path: Path, column: str, last: int) -> None:
     """Drop the rows of a log whose ``column`` is past ``last`` (the checkpoint a run
     resumes from), so a resumed run's log reads as if it had never stopped."""
@@ -147,13 +158,7 @@ class Trainer:
 
     # ------------------------------------------------------------------ run folder
     def _dataset_record(self) -> dict[str, Any]:
-        return {
-            "spec": self.config.dataset or self.config.task,
-            "source": self.dataset.source,
-            "content_hash": self.dataset.content_hash(),
-            "return_stats": self.dataset.return_stats(),
-            "label": self.dataset.metadata.get("doctor_rl", {}).get("label"),
-        }
+        return dataset_record(self.dataset, self.config.dataset or self.config.task)
 
     def _prepare_run_dir(self, resume: bool) -> None:
         existing = latest_checkpoint(self.run_dir)
@@ -336,3 +341,19 @@ class Trainer:
         except ImportError as exc:
             raise ImportError("TensorBoard logs need `pip install doctor-rl[tensorboard]`") from exc
         return SummaryWriter(str(self.run_dir / "tensorboard"))
+
+
+def train_or_reuse(
+    config: TrainConfig,
+    run_dir: Path,
+    dataset: EpisodeDataset | None = None,
+    progress: bool = True,
+) -> float:
+    """Train ``run_dir`` to ``config.steps``: nothing if it is there already, a resume if
+    it stopped on the way. ``dataset``: None loads the config's. Returns the seconds spent."""
+    existing = latest_checkpoint(run_dir)
+    if existing is not None and int(existing.name.split("_")[1]) >= config.steps:
+        return 0.0
+    started = time.perf_counter()
+    Trainer(config, run_dir, dataset=dataset, progress=progress).train(resume=existing is not None)
+    return time.perf_counter() - started

@@ -38,6 +38,7 @@ from doctor_rl.doctor import Normalization
 from doctor_rl.files import write_json
 from doctor_rl.provenance import code_version, package_versions
 from doctor_rl.tasks import Task, get_task
+from doctor_rl.train import dataset_record
 
 D3RLPY_METHODS = ("iql", "cql", "td3bc", "bc")
 D3RLPY_VERSION = "2.8.1"
@@ -113,6 +114,11 @@ def _job(config: BaselineConfig, run_dir: Path, dataset: EpisodeDataset) -> dict
     }
 
 
+def final_checkpoint(config: BaselineConfig, run_dir: Path) -> Path:
+    """Where the last checkpoint of a finished run is."""
+    return run_dir / "checkpoints" / f"step_{config.steps:08d}.safetensors"
+
+
 def checkpoints(run_dir: Path) -> list[Path]:
     return sorted((run_dir / "checkpoints").glob("step_*.safetensors"))
 
@@ -123,7 +129,7 @@ def train_d3rlpy(config: BaselineConfig, run_dir: Path, dataset: EpisodeDataset)
     (d3rlpy's training loop cannot resume)."""
     if config.method not in D3RLPY_METHODS:
         raise ValueError(f"unknown d3rlpy method {config.method!r} ({', '.join(D3RLPY_METHODS)})")
-    final = run_dir / "checkpoints" / f"step_{config.steps:08d}.safetensors"
+    final = final_checkpoint(config, run_dir)
     if final.exists():
         return final
     python = d3rlpy_python()
@@ -149,11 +155,7 @@ def train_d3rlpy(config: BaselineConfig, run_dir: Path, dataset: EpisodeDataset)
     write_json(
         run_dir / "dataset.json",
         {
-            "spec": config.dataset or config.task,
-            "source": dataset.source,
-            "content_hash": dataset.content_hash(),
-            "return_stats": dataset.return_stats(),
-            "label": dataset.metadata.get("doctor_rl", {}).get("label"),
+            **dataset_record(dataset, config.dataset or config.task),
             "code_version": code_version(),
             "package_versions": package_versions(),
             "d3rlpy": D3RLPY_VERSION,

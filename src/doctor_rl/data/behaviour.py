@@ -758,16 +758,7 @@ class BehaviourTrainer:
 def _save_episodes(path: Path, episodes: Sequence[Episode]) -> None:
     arrays: dict[str, Any]
     if episodes:
-        data = EpisodeDataset.from_episodes(episodes)
-        arrays = {
-            "observations": data.observations,
-            "actions": data.actions,
-            "rewards": data.rewards,
-            "terminations": data.terminations,
-            "truncations": data.truncations,
-            "episode_starts": data.episode_starts,
-            "final_observations": data.final_observations,
-        }
+        arrays = EpisodeDataset.from_episodes(episodes).arrays()
     else:
         arrays = {"episode_starts": np.zeros(1, dtype=np.int64)}
     with path.open("wb") as handle:
@@ -778,15 +769,7 @@ def _load_episodes(path: Path) -> list[Episode]:
     with np.load(path, allow_pickle=False) as data:
         if data["episode_starts"].shape[0] == 1:
             return []
-        dataset = EpisodeDataset(
-            observations=data["observations"],
-            actions=data["actions"],
-            rewards=data["rewards"],
-            terminations=data["terminations"],
-            truncations=data["truncations"],
-            episode_starts=data["episode_starts"],
-            final_observations=data["final_observations"],
-        )
+        dataset = EpisodeDataset.from_arrays({name: data[name] for name in data.files})
     return dataset.episodes()
 
 

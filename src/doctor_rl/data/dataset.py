@@ -9,7 +9,7 @@ torch or Gymnasium.
 from __future__ import annotations
 
 import hashlib
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -117,6 +117,27 @@ class EpisodeDataset:
             source=source,
             metadata=dict(metadata or {}),
         )
+
+    @classmethod
+    def from_arrays(cls, arrays: Mapping[str, NDArray[Any]], source: str = "") -> EpisodeDataset:
+        """The inverse of :meth:`arrays` (``final_observations`` optional)."""
+        return cls(
+            observations=arrays["observations"],
+            actions=arrays["actions"],
+            rewards=arrays["rewards"],
+            terminations=arrays["terminations"],
+            truncations=arrays["truncations"],
+            episode_starts=arrays["episode_starts"],
+            final_observations=arrays.get("final_observations"),
+            source=source,
+        )
+
+    def arrays(self) -> dict[str, NDArray[Any]]:
+        """The stored arrays by field name, for writing to a tensor or ``.npz`` file."""
+        arrays: dict[str, NDArray[Any]] = {name: getattr(self, name) for name in _HASHED_FIELDS}
+        if self.final_observations is not None:
+            arrays["final_observations"] = self.final_observations
+        return arrays
 
     # ------------------------------------------------------------------ sizes
     @property

@@ -26,22 +26,11 @@ from typing import Any
 
 import numpy as np
 
-from doctor_rl.checkpoint import latest_checkpoint
 from doctor_rl.config import Method, SelectionMode, preset
 from doctor_rl.experiments.metrics import alignment_metrics
 from doctor_rl.files import write_json
 from doctor_rl.provenance import code_version
-
-
-def _train_or_reuse(config: Any, run_dir: Path, dataset: Any, progress: bool) -> float:
-    from doctor_rl.train import Trainer
-
-    existing = latest_checkpoint(run_dir)
-    if existing is not None and int(existing.name.split("_")[1]) >= config.steps:
-        return 0.0
-    started = time.perf_counter()
-    Trainer(config, run_dir, dataset=dataset, progress=progress).train(resume=existing is not None)
-    return time.perf_counter() - started
+from doctor_rl.train import train_or_reuse
 
 
 def run_alignment(
@@ -102,7 +91,7 @@ def run_alignment(
                         **overrides,
                     )
                     timings[f"train {tag}"] = round(
-                        _train_or_reuse(config, run_dir, data, progress), 1
+                        train_or_reuse(config, run_dir, data, progress), 1
                     )
                     agent = load(run_dir)
                     check = replace(

@@ -79,8 +79,7 @@ def _checkpoint_folders(run_dir: Path) -> list[Path]:
 def _train_ours(cell: Cell, run_dir: Path, progress: bool) -> tuple[Any, int | None, list[Path]]:
     from doctor_rl.checkpoint import latest_checkpoint
     from doctor_rl.config import preset
-    from doctor_rl.data.loaders import load as load_dataset
-    from doctor_rl.train import Trainer
+    from doctor_rl.train import train_or_reuse
 
     config = preset(
         cell.preset,
@@ -91,17 +90,18 @@ def _train_ours(cell: Cell, run_dir: Path, progress: bool) -> tuple[Any, int | N
     )
     existing = latest_checkpoint(run_dir)
     resumed_from = int(existing.name.split("_")[1]) if existing is not None else None
-    if resumed_from is None or resumed_from < config.steps:
-        dataset = load_dataset(config.dataset or config.task, task=config.task)
-        Trainer(config, run_dir, dataset=dataset, progress=progress).train(
-            resume=existing is not None
-        )
+    train_or_reuse(config, run_dir, progress=progress)
     return config, resumed_from, _checkpoint_folders(run_dir)
 
 
 def _train_d3rlpy(cell: Cell, run_dir: Path) -> tuple[Any, None, list[Path]]:
     """d3rlpy baselines get the preset's step count and checkpoint interval."""
-    from doctor_rl.baselines.d3rlpy_adapter import BaselineConfig, checkpoints, train_d3rlpy
+    from doctor_rl.baselines.d3rlpy_adapter import (
+        BaselineConfig,
+        checkpoints,
+        final_checkpoint,
+        train_d3rlpy,
+    )
     from doctor_rl.config import preset
     from doctor_rl.data.loaders import load as load_dataset
 
@@ -116,7 +116,7 @@ def _train_d3rlpy(cell: Cell, run_dir: Path) -> tuple[Any, None, list[Path]]:
         threads=ours.threads,
         device=ours.device,
     )
-    if not checkpoints(run_dir) or checkpoints(run_dir)[-1].stem != f"step_{config.steps:08d}":
+    if not final_checkpoint(config, run_dir).exists():  # (loading the data only when needed)
         dataset = load_dataset(config.dataset or config.task, task=config.task)
         train_d3rlpy(config, run_dir, dataset)
     return config, None, checkpoints(run_dir)
@@ -153,7 +153,7 @@ def run_cell(cell: Cell, out: Path, progress: bool = False) -> dict[str, Any]:
             payload = json.loads(cache.read_text())
         else:
             agent: EvaluatedAgent = D3rlpyAgent.load(folder) if external else load(folder)
-            target = agent.normalization.dataset_return_max  # type: ignore[attr-defined]
+            target = agent.normalization.dataset_return_max
             payload = evaluate(agent, target, cell.episodes, seed=0, double_check=check).payload
             cache.parent.mkdir(parents=True, exist_ok=True)
             write_json(cache, payload)
@@ -216,11 +216,12 @@ def run_cells(
     if started_here:
         ray.init(address=address, include_dashboard=False, log_to_driver=progress)
     try:
+        remote = ray.remote(run_cell)
         tasks = []
         for cell in cells:
             gpus = 1 if str(cell.overrides.get("device", "cpu")).startswith("cuda") else 0
-            remote = ray.remote(num_cpus=1, num_gpus=gpus)(run_cell)
-            tasks.append(remote.remote(cell, out.resolve(), False))
+            task = remote.options(num_cpus=1, num_gpus=gpus)
+            tasks.append(task.remote(cell, out.resolve(), False))
         gathered: list[dict[str, Any]] = ray.get(tasks)
     finally:
         if started_here:

@@ -29,10 +29,10 @@ import numpy as np
 
 from doctor_rl.checkpoint import latest_checkpoint
 from doctor_rl.config import preset
-from doctor_rl.experiments.alignment import _train_or_reuse
 from doctor_rl.files import write_json, write_text_atomic
 from doctor_rl.finetune import Explore, FinetuneConfig, FineTuner, read_csv
 from doctor_rl.provenance import code_version, package_versions
+from doctor_rl.train import train_or_reuse
 
 EXPLORE_LABELS = {
     "boltzmann": "Doctor, Boltzmann double check (Eq. 9)",
@@ -48,8 +48,7 @@ def _finished(run_dir: Path, config: FinetuneConfig) -> bool:
     if latest is None or not (run_dir / "finetune_summary.json").exists():
         return False
     saved = json.loads((run_dir / "finetune.json").read_text())["config"]
-    free = {"env_steps": 0, "threads": None}
-    if {**saved, **free} != {**config.to_dict(), **free}:
+    if not config.same_run(saved):
         raise ValueError(f"{run_dir} was fine-tuned with other settings than these")
     state = json.loads((latest / "state.json").read_text())
     return int(state["env_steps"]) >= config.env_steps
@@ -89,7 +88,7 @@ def run_online(
             dataset=dataset_spec,
             **offline_overrides,
         )
-        timings[f"offline s{seed}"] = round(_train_or_reuse(config, offline_dir, data, progress), 1)
+        timings[f"offline s{seed}"] = round(train_or_reuse(config, offline_dir, data, progress), 1)
         for rule in explore:
             run_dir = out / "runs" / f"doctor-s{seed}-{rule}"
             ft_config = FinetuneConfig(**{**base.to_dict(), "explore": rule, "seed": seed})
@@ -120,7 +119,7 @@ def run_online(
         "seeds": list(seeds),
         "explore": list(explore),
         "finetune_config": base.to_dict(),
-        "report_at": [b for b in report_at],
+        "report_at": list(report_at),
         "dataset": first["dataset"],
         "exploration_target": first["exploration_target"],
         "evaluation_target": first["evaluation_target"],
