@@ -7,6 +7,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+import torch
 from typer.testing import CliRunner
 
 import doctor_rl
@@ -14,7 +15,7 @@ from doctor_rl.agent import Agent
 from doctor_rl.cli import app
 from doctor_rl.config import preset
 from doctor_rl.data.dataset import EpisodeDataset
-from doctor_rl.double_check import DoubleCheckConfig
+from doctor_rl.double_check import DoubleCheckConfig, candidate_return_windows
 from doctor_rl.envs import make_env
 from doctor_rl.evaluate import evaluate, evaluate_targets
 from doctor_rl.train import Trainer
@@ -61,6 +62,56 @@ def test_target_update_and_sliding_window(agent: Agent) -> None:
         policy.observe(float(reward))
         target = (target - float(reward)) / gamma
         assert policy.target_return == pytest.approx(target)
+
+
+@pytest.mark.parametrize("gamma", [1.0, 0.9])
+def test_candidate_windows_current_and_shifted(gamma: float) -> None:
+    """Both kinds put each candidate's return at the current position; "current" leaves
+    the past untouched, "shifted" keeps every window a return-to-go sequence of the
+    same rewards (R_j = r_j + γ R_(j+1)), and positions after p are never touched."""
+    scale, p, k = 10.0, 2, 4
+    rewards = np.array([[1.0, 2.0], [0.5, 0.0]])  # r_0, r_1 of two environments
+    target = np.array([30.0, 12.0])  # R_2
+    history = np.zeros((2, k))
+    history[:, 2] = target
+    history[:, 1] = rewards[:, 1] + gamma * history[:, 2]
+    history[:, 0] = rewards[:, 0] + gamma * history[:, 1]
+    returns = torch.tensor(history / scale, dtype=torch.float32)
+    candidates = target[:, None] + np.array([[-3.0, 0.0, 5.0], [1.0, 2.0, -4.0]])
+    current = candidate_return_windows(returns, candidates, target, p, scale, gamma, "current")
+    shifted = candidate_return_windows(returns, candidates, target, p, scale, gamma, "shifted")
+    assert current.shape == shifted.shape == (6, k)
+    for out in (current, shifted):
+        np.testing.assert_allclose(out[:, p].numpy() * scale, candidates.reshape(-1), rtol=1e-6)
+        assert torch.all(out[:, p + 1 :] == 0)
+    np.testing.assert_array_equal(current[:, :p].numpy(), np.repeat(returns[:, :p], 3, axis=0))
+    tokens = shifted.numpy().astype(np.float64) * scale
+    steps = np.repeat(rewards, 3, axis=0)
+    for j in range(p):  # the same rewards link consecutive return tokens
+        np.testing.assert_allclose(tokens[:, j], steps[:, j] + gamma * tokens[:, j + 1], rtol=1e-5)
+    with pytest.raises(ValueError, match="candidate_history"):
+        candidate_return_windows(returns, candidates, target, p, scale, gamma, "all")  # type: ignore[arg-type]
+
+
+def test_shifted_candidates_change_q_only_past_the_first_step(agent: Agent) -> None:
+    """At t = 0 there is no past return token, so both kinds give the same candidates;
+    at t = 1 the "shifted" windows differ, so the candidate actions and their q do."""
+    env = make_env(agent.task)
+    q = {}
+    for history in ("current", "shifted"):
+        config = DoubleCheckConfig(
+            num_candidates=8, return_window=20.0, candidate_history=history, bf16=False
+        )
+        policy = agent.batched_policy(np.array([10.0]), config, seed=3)
+        obs, _ = env.reset(seed=0)
+        q[history] = []
+        for _ in range(2):
+            action = policy.act(obs[None])
+            q[history].append(policy.last_candidates["q"])
+            obs, reward, *_ = env.step(action[0])
+            policy.observe(np.array([reward]))
+    np.testing.assert_allclose(q["current"][0], q["shifted"][0], rtol=1e-5)  # float rounding
+    assert not np.allclose(q["current"][1], q["shifted"][1], rtol=1e-4, atol=0)
 
 
 def test_single_candidate_uses_the_target_itself(agent: Agent) -> None:

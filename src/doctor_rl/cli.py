@@ -413,6 +413,13 @@ def experiment_alignment(
         ),
     ] = None,
     mode: Annotated[str, typer.Option(help="Doctor's selection: alignment | max.")] = "alignment",
+    candidate_history: Annotated[
+        str,
+        typer.Option(
+            help="Doctor's candidate windows: current (only the current return token "
+            "differs) | shifted (the past return tokens move with it)."
+        ),
+    ] = "current",
     threads: Annotated[int | None, typer.Option(help="torch threads for training.")] = None,
     quiet: Annotated[bool, typer.Option("--quiet")] = False,
 ) -> None:
@@ -436,6 +443,10 @@ def experiment_alignment(
         overrides["threads"] = threads
     if mode not in ("alignment", "max"):
         raise ValueError(f"--mode must be alignment or max, got {mode!r}")
+    if candidate_history not in ("current", "shifted"):
+        raise ValueError(
+            f"--candidate-history must be current or shifted, got {candidate_history!r}"
+        )
     summary = run_alignment(
         task,
         method_list,  # type: ignore[arg-type]
@@ -450,6 +461,7 @@ def experiment_alignment(
         num_candidates=[int(v) for v in _floats(num_candidates) or [64]],
         return_window_fraction=return_window_fraction,
         selection_mode=mode,  # type: ignore[arg-type]
+        candidate_history=candidate_history,  # type: ignore[arg-type]
         episodes=episodes,
         discount=discount,
         progress=not quiet,

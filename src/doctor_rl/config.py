@@ -20,6 +20,7 @@ Method = Literal["doctor", "mtm", "dt"]
 ValueDesign = Literal["causal", "paper", "iql"]
 ValueEnd = Literal["episode", "termination"]
 SelectionMode = Literal["alignment", "max", "boltzmann"]
+CandidateHistory = Literal["current", "shifted"]  # see DoubleCheckConfig.candidate_history
 
 # Paper D.2: context length and expectile per task family.
 CONTEXT_BY_FAMILY: dict[Family, int] = {"locomotion": 4, "maze2d": 10, "adroit": 12}

@@ -22,7 +22,7 @@ from typing import Any
 import numpy as np
 import torch
 
-from doctor_rl.config import SelectionMode
+from doctor_rl.config import CandidateHistory, SelectionMode
 from doctor_rl.doctor import Doctor, Normalization
 from doctor_rl.model import inference_view
 
@@ -36,6 +36,11 @@ class DoubleCheckConfig:
     # boltzmann: draw i ∝ exp(β q_i / return scale) (Eq. 9, the online explorer)
     beta: float = 100.0  # β of the Boltzmann selection, on the normalised value scale (paper)
     values: bool = True  # compute q (False: MTM, which has no value head; needs N = 1)
+    # what a candidate's return changes in its window: "current" (only the current
+    # return token, the past ones keep the history's targets) or "shifted" (the past
+    # return tokens move with it, γ^(p−j) · (R_i − R_t) at position j, so every window
+    # is a consistent return-to-go sequence, as in the training data)
+    candidate_history: CandidateHistory = "current"
     bf16: bool = True  # bf16 autocast of the forward passes (2× faster at N ≥ 32 here)
 
     def __post_init__(self) -> None:
@@ -49,6 +54,35 @@ class DoubleCheckConfig:
 
     def to_dict(self) -> dict[str, Any]:
         return asdict(self)
+
+
+def candidate_return_windows(
+    returns: torch.Tensor,
+    candidates: np.ndarray,
+    target: np.ndarray,
+    p: int,
+    return_scale: float,
+    discount: float,
+    history: CandidateHistory = "current",
+) -> torch.Tensor:
+    """The return tokens of the N candidate windows of each of E environments.
+
+    ``returns`` (E, K) is the normalised window of the history, ``candidates`` (E, N)
+    the candidate returns, ``target`` (E,) the current target; rows come out
+    environment-major, (E·N, K). ``current`` replaces position ``p`` only; ``shifted``
+    also moves positions j < p by ``γ^(p−j) (R_i − R_t)`` (R_j = r_j + γ R_(j+1))."""
+    n = candidates.shape[1]
+    out = returns.repeat_interleave(n, dim=0)
+    if history == "current":
+        out[:, p] = torch.from_numpy(candidates.reshape(-1) / return_scale).to(out)
+        return out
+    if history != "shifted":
+        raise ValueError(f"candidate_history must be current or shifted, got {history!r}")
+    offset = (candidates - np.asarray(target, dtype=np.float64)[:, None]).reshape(-1)
+    powers = discount ** np.arange(p, -1, -1, dtype=np.float64)  # γ^(p−j), j = 0 … p
+    shift = offset[:, None] * powers[None, :] / return_scale
+    out[:, : p + 1] += torch.from_numpy(shift).to(out)
+    return out
 
 
 def boltzmann_choice(values: np.ndarray, beta: float, rng: np.random.Generator) -> np.ndarray:
@@ -189,10 +223,15 @@ class BatchedDoctorPolicy(ReturnConditionedHistory):
         def repeat(x: torch.Tensor) -> torch.Tensor:
             return x.repeat_interleave(n, dim=0)
 
-        candidate_returns = repeat(returns)
-        candidate_returns[:, p] = torch.from_numpy(
-            candidates.reshape(-1) / self.norm.return_scale
-        ).to(device, torch.float32)
+        candidate_returns = candidate_return_windows(
+            returns,
+            candidates,
+            target,
+            p,
+            self.norm.return_scale,
+            self.discount,
+            self.config.candidate_history,
+        )
         with torch.autocast(device.type, dtype=torch.bfloat16, enabled=self.config.bf16):
             model = self.doctor.transformer
             recon = model(

@@ -26,7 +26,7 @@ from typing import Any
 
 import numpy as np
 
-from doctor_rl.config import Method, SelectionMode, preset
+from doctor_rl.config import CandidateHistory, Method, SelectionMode, preset
 from doctor_rl.experiments.metrics import alignment_metrics
 from doctor_rl.files import write_json
 from doctor_rl.provenance import code_version
@@ -48,6 +48,7 @@ def run_alignment(
     num_candidates: Sequence[int] = (64,),
     return_window_fraction: float = 0.05,
     selection_mode: SelectionMode = "alignment",
+    candidate_history: CandidateHistory = "current",
     episodes: int = 10,
     discount: float = 1.0,
     progress: bool = True,
@@ -99,12 +100,15 @@ def run_alignment(
                         num_candidates=n,
                         return_window_fraction=return_window_fraction,
                         mode=selection_mode,
+                        candidate_history=candidate_history,
                     )
                     # δ and the mode only matter to the double check (N > 1): name the
                     # cache by them then.
                     cache_tag = f"_delta{return_window_fraction:g}" if n > 1 else ""
                     if n > 1 and selection_mode != "alignment":
                         cache_tag += f"_{selection_mode}"
+                    if n > 1 and candidate_history != "current":
+                        cache_tag += f"_{candidate_history}"
                     if episodes != 10:  # (10, the default, keeps the older cache names)
                         cache_tag += f"_ep{episodes}"
                     summary_path = run_dir / "train_summary.json"
@@ -174,6 +178,7 @@ def run_alignment(
         "num_candidates": list(num_candidates),
         "return_window_fraction": return_window_fraction,
         "selection_mode": selection_mode,
+        "candidate_history": candidate_history,
         "base_dataset_hash": base.content_hash(),
         "base_dataset_source": base.source,
         "command": command,
@@ -208,6 +213,7 @@ def format_report(summary: dict[str, Any]) -> str:
         f"Preset {summary['preset']}, γ = {summary['discount']}, seeds {summary['seeds']}, "
         f"{summary['episodes']} episodes per target, "
         f"δ = {summary.get('return_window_fraction', 0.05):g} × data max (Doctor), "
+        f"candidate windows: {summary.get('candidate_history', 'current')} return tokens, "
         f"code {summary['code_version']}, "
         f"wall {summary['wall_s']} s.  ",
         f"Dataset: {summary['base_dataset_source']}, sha256 {summary['base_dataset_hash'][:16]}…",
