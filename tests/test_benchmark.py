@@ -96,6 +96,7 @@ def test_report_sums_and_marks_local_data(tmp_path: Path) -> None:
     text = format_table(summary)
     assert "| a | 20.0 ± 10.0 (2) |" in text and "| **Sum** | 25.0 |" in text
     assert "| **Sum** | 36.0 |" in text  # best: 30 + 6
+    assert "| b | 5.0 (1) |" in text  # one seed: no spread to show
     assert "comparable inside doctor-rl only" in text
 
 

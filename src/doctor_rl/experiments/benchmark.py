@@ -31,7 +31,7 @@ import numpy as np
 
 from doctor_rl.files import write_json, write_text_atomic
 from doctor_rl.provenance import code_version, package_versions
-from doctor_rl.tasks import LOCAL_LABEL
+from doctor_rl.tasks import LOCAL_LABEL, TASKS
 
 BENCHMARK_METHODS = ("doctor", "mtm", "dt", "iql", "cql", "td3bc", "bc")
 Executor = Literal["local", "ray"]
@@ -278,7 +278,9 @@ def report(out: Path) -> dict[str, Any]:
     if not paths:
         raise FileNotFoundError(f"{out}/cells holds no cell results; run `doctor-rl benchmark`")
     cells = [json.loads(p.read_text()) for p in paths]
-    tasks = list(dict.fromkeys(c["cell"]["task"] for c in cells))
+    order = {name: i for i, name in enumerate(TASKS)}  # the registry's (the paper's) order
+    names = dict.fromkeys(c["cell"]["task"] for c in cells)
+    tasks = sorted(names, key=lambda name: (order.get(name, len(order)), name))
     methods = [m for m in BENCHMARK_METHODS if any(c["cell"]["method"] == m for c in cells)]
     table: dict[str, dict[str, dict[str, Any]]] = {}
     for task in tasks:
@@ -332,7 +334,8 @@ def format_table(summary: dict[str, Any]) -> str:
                     continue
                 sums[method] += entry[which]["mean"]
                 seeds = len(entry["seeds"])
-                cells.append(f"{entry[which]['mean']:.1f} ± {entry[which]['std']:.1f} ({seeds})")
+                spread = f" ± {entry[which]['std']:.1f}" if seeds > 1 else ""  # none from 1 seed
+                cells.append(f"{entry[which]['mean']:.1f}{spread} ({seeds})")
             lines.append(f"| {task} | " + " | ".join(cells) + " |")
         lines.append(
             "| **Sum** | "
