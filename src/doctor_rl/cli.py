@@ -420,6 +420,9 @@ def experiment_alignment(
             "differs) | shifted (the past return tokens move with it)."
         ),
     ] = "current",
+    bf16: Annotated[
+        bool, typer.Option("--bf16/--no-bf16", help="bf16 autocast of the evaluation passes.")
+    ] = True,
     threads: Annotated[int | None, typer.Option(help="torch threads for training.")] = None,
     quiet: Annotated[bool, typer.Option("--quiet")] = False,
 ) -> None:
@@ -462,6 +465,7 @@ def experiment_alignment(
         return_window_fraction=return_window_fraction,
         selection_mode=mode,  # type: ignore[arg-type]
         candidate_history=candidate_history,  # type: ignore[arg-type]
+        bf16=bf16,
         episodes=episodes,
         discount=discount,
         progress=not quiet,

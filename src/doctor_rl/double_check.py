@@ -261,9 +261,15 @@ class BatchedDoctorPolicy(ReturnConditionedHistory):
             chosen = boltzmann_choice(q / self.norm.return_scale, self.config.beta, self.rng)
         else:
             chosen = q.argmax(axis=1)
-        picked: np.ndarray = candidate_actions.view(e, n, -1)[np.arange(e), chosen].cpu().numpy()
+        all_actions = candidate_actions.view(e, n, -1).cpu().numpy()
+        picked: np.ndarray = all_actions[np.arange(e), chosen]
         self.last_q = q[np.arange(e), chosen]
-        self.last_candidates = {"returns": candidates, "q": q, "chosen": chosen}
+        self.last_candidates = {
+            "returns": candidates,
+            "q": q,
+            "chosen": chosen,
+            "actions": all_actions,
+        }
         self._record_action(picked)
         return picked
 

@@ -49,6 +49,7 @@ def run_alignment(
     return_window_fraction: float = 0.05,
     selection_mode: SelectionMode = "alignment",
     candidate_history: CandidateHistory = "current",
+    bf16: bool = True,
     episodes: int = 10,
     discount: float = 1.0,
     progress: bool = True,
@@ -101,6 +102,7 @@ def run_alignment(
                         return_window_fraction=return_window_fraction,
                         mode=selection_mode,
                         candidate_history=candidate_history,
+                        bf16=bf16,
                     )
                     # δ and the mode only matter to the double check (N > 1): name the
                     # cache by them then.
@@ -109,6 +111,8 @@ def run_alignment(
                         cache_tag += f"_{selection_mode}"
                     if n > 1 and candidate_history != "current":
                         cache_tag += f"_{candidate_history}"
+                    if not bf16:
+                        cache_tag += "_fp32"
                     if episodes != 10:  # (10, the default, keeps the older cache names)
                         cache_tag += f"_ep{episodes}"
                     summary_path = run_dir / "train_summary.json"
@@ -179,6 +183,7 @@ def run_alignment(
         "return_window_fraction": return_window_fraction,
         "selection_mode": selection_mode,
         "candidate_history": candidate_history,
+        "bf16": bf16,
         "base_dataset_hash": base.content_hash(),
         "base_dataset_source": base.source,
         "command": command,
@@ -214,6 +219,7 @@ def format_report(summary: dict[str, Any]) -> str:
         f"{summary['episodes']} episodes per target, "
         f"δ = {summary.get('return_window_fraction', 0.05):g} × data max (Doctor), "
         f"candidate windows: {summary.get('candidate_history', 'current')} return tokens, "
+        f"inference in {'bf16' if summary.get('bf16', True) else 'fp32'}, "
         f"code {summary['code_version']}, "
         f"wall {summary['wall_s']} s.  ",
         f"Dataset: {summary['base_dataset_source']}, sha256 {summary['base_dataset_hash'][:16]}…",
