@@ -1,0 +1,88 @@
+"""How many distinct q values the double check sees per step, in bf16 and in fp32.
+
+    python benchmarks/q_resolution.py RUN [--steps 200] [--num-candidates 64]
+        [--window-fraction 0.05] [--out docs/results/q_resolution.json]
+
+Plays one episode (seed 0, target = the data's best return) with the double check
+twice, once with the evaluation's bf16 autocast and once in fp32, and records per step
+the number of distinct q among the N candidates and their spread (max − min, return
+units). If the spread is below bf16's resolution the candidates tie, and the choice
+among them is made by the tie-break (the first index: a random candidate), not by q.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+import doctor_rl
+from doctor_rl.double_check import DoubleCheckConfig
+from doctor_rl.envs import make_env
+from doctor_rl.files import write_json
+from doctor_rl.provenance import code_version
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("run")
+    parser.add_argument("--steps", type=int, default=200)
+    parser.add_argument("--num-candidates", type=int, default=64)
+    parser.add_argument("--window-fraction", type=float, default=0.05)
+    parser.add_argument("--out", default="docs/results/q_resolution.json")
+    args = parser.parse_args()
+    started = time.perf_counter()
+    agent = doctor_rl.load(args.run)
+    target = agent.normalization.dataset_return_max
+    rows = {}
+    for bf16 in (True, False):
+        check = DoubleCheckConfig(
+            num_candidates=args.num_candidates,
+            return_window_fraction=args.window_fraction,
+            bf16=bf16,
+        )
+        policy = agent.batched_policy(np.array([target]), check, seed=0)
+        env = make_env(agent.task)
+        obs, _ = env.reset(seed=0)
+        distinct, spread = [], []
+        for _ in range(args.steps):
+            action = policy.act(obs[None])[0]
+            q = policy.last_candidates["q"][0]
+            distinct.append(len(np.unique(q)))
+            spread.append(float(q.max() - q.min()))
+            obs, reward, terminated, truncated, _ = env.step(action)
+            policy.observe(np.array([reward]))
+            if terminated or truncated:
+                break
+        name = "bf16" if bf16 else "fp32"
+        rows[name] = {
+            "steps": len(distinct),
+            "distinct_q_mean": float(np.mean(distinct)),
+            "distinct_q_min": int(np.min(distinct)),
+            "steps_all_tied": int(np.sum(np.array(distinct) == 1)),
+            "q_spread_mean": float(np.mean(spread)),
+        }
+        print(name, rows[name], flush=True)
+    write_json(
+        Path(args.out),
+        {
+            "command": "python benchmarks/q_resolution.py " + " ".join(sys.argv[1:]),
+            "run": str(args.run),
+            "task": agent.task.name,
+            "config": agent.config.to_dict(),
+            "num_candidates": args.num_candidates,
+            "window_fraction": args.window_fraction,
+            "target": target,
+            "return_scale": agent.normalization.return_scale,
+            "results": rows,
+            "code_version": code_version(),
+            "wall_s": round(time.perf_counter() - started, 1),
+        },
+    )
+
+
+if __name__ == "__main__":
+    main()
