@@ -421,7 +421,11 @@ def experiment_alignment(
         ),
     ] = "current",
     bf16: Annotated[
-        bool, typer.Option("--bf16/--no-bf16", help="bf16 autocast of the evaluation passes.")
+        bool,
+        typer.Option(
+            "--bf16/--no-bf16",
+            help="bf16 autocast of Doctor's / MTM's evaluation passes (DT has none).",
+        ),
     ] = True,
     threads: Annotated[int | None, typer.Option(help="torch threads for training.")] = None,
     quiet: Annotated[bool, typer.Option("--quiet")] = False,
