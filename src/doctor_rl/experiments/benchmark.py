@@ -249,11 +249,12 @@ def run_benchmark(
             raise ValueError(f"unknown method '{method}' ({', '.join(BENCHMARK_METHODS)})")
     if executor == "ray" and "threads" not in overrides:
         overrides["threads"] = 1  # one CPU per Ray task
+    # Seed-major: a sweep stopped early leaves whole seeds (every task and method).
     cells = [
         Cell(task, method, seed, preset_name, episodes, num_candidates, dict(overrides))
+        for seed in seeds
         for task in tasks
         for method in methods
-        for seed in seeds
     ]
     out.mkdir(parents=True, exist_ok=True)
     started = time.perf_counter()
