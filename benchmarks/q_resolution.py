@@ -72,6 +72,7 @@ def main() -> None:
             "command": "python benchmarks/q_resolution.py " + " ".join(sys.argv[1:]),
             "run": str(args.run),
             "task": agent.task.name,
+            "dataset": agent.dataset_record,
             "config": agent.config.to_dict(),
             "num_candidates": args.num_candidates,
             "window_fraction": args.window_fraction,

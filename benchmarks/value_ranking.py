@@ -19,7 +19,6 @@ from __future__ import annotations
 
 import argparse
 import copy
-import json
 import sys
 import time
 from pathlib import Path
@@ -76,9 +75,11 @@ def main() -> None:
     for t in range(horizon):
         sim = main_env.unwrapped
         qpos, qvel = sim.data.qpos.copy(), sim.data.qvel.copy()  # type: ignore[attr-defined]
-        before = copy.deepcopy((policy.t, policy.states, policy.actions, policy.targets))
+        branch = t in branch_steps
+        if branch:  # the history before this step's act, for the branches
+            before = copy.deepcopy((policy.t, policy.states, policy.actions, policy.targets))
         action = policy.act(obs[None])[0]
-        if t in branch_steps:
+        if branch:
             cands = policy.last_candidates
             q, actions = cands["q"][0], cands["actions"][0]
             follow = agent.batched_policy(np.full(n, target), single, seed=args.seed)
@@ -137,9 +138,7 @@ def main() -> None:
         "command": "python benchmarks/value_ranking.py " + " ".join(sys.argv[1:]),
         "run": str(args.run),
         "task": agent.task.name,
-        "dataset_hash": json.loads((Path(args.run) / "dataset.json").read_text()).get(
-            "content_hash"
-        ),
+        "dataset": agent.dataset_record,
         "config": agent.config.to_dict(),
         "num_candidates": n,
         "window_fraction": args.window_fraction,
