@@ -114,6 +114,25 @@ def test_shifted_candidates_change_q_only_past_the_first_step(agent: Agent) -> N
     assert not np.allclose(q["current"][1], q["shifted"][1], rtol=1e-4, atol=0)
 
 
+def test_q_is_fp32_under_bf16_proposals(agent: Agent) -> None:
+    """With the bf16 reconstruction pass (the default), the candidates' q are still the
+    fp32 value of their actions: in bf16 they would tie (docs/alignment.md)."""
+    policy = agent.batched_policy(
+        np.array([10.0]), DoubleCheckConfig(num_candidates=32, return_window=20.0), seed=2
+    )
+    assert policy.config.bf16
+    env = make_env(agent.task)
+    policy.act(env.reset(seed=0)[0][None])
+    returns, states, actions, timesteps, p = policy.window()  # the window act() used
+    candidate_actions = torch.from_numpy(policy.last_candidates["actions"][0]).float()
+    with torch.no_grad():
+        q = agent.model.candidate_values(
+            returns.repeat_interleave(32, 0), states, actions, timesteps, p, candidate_actions
+        )
+    fp32 = q.double().numpy() * agent.normalization.return_scale
+    np.testing.assert_allclose(policy.last_candidates["q"][0], fp32, rtol=1e-6, atol=1e-9)
+
+
 def test_single_candidate_uses_the_target_itself(agent: Agent) -> None:
     policy = agent.batched_policy(np.array([7.0]), DoubleCheckConfig(num_candidates=1))
     env = make_env(agent.task)

@@ -427,6 +427,12 @@ def experiment_alignment(
             help="bf16 autocast of Doctor's / MTM's evaluation passes (DT has none).",
         ),
     ] = True,
+    value_design: Annotated[
+        str | None, typer.Option(help="Doctor's value head: causal | paper | iql.")
+    ] = None,
+    value_lr: Annotated[
+        float | None, typer.Option(help="Doctor's Q-head learning rate (preset: 1e-4).")
+    ] = None,
     threads: Annotated[int | None, typer.Option(help="torch threads for training.")] = None,
     quiet: Annotated[bool, typer.Option("--quiet")] = False,
 ) -> None:
@@ -446,6 +452,14 @@ def experiment_alignment(
         overrides["value_end"] = value_end
     if mc_floor is not None:
         overrides["value_mc_floor"] = mc_floor
+    if value_design is not None:
+        if value_design not in ("causal", "paper", "iql"):
+            raise ValueError(f"--value-design must be causal, paper or iql, got {value_design!r}")
+        overrides["value_design"] = value_design
+    if value_lr is not None:
+        if value_lr <= 0:
+            raise ValueError(f"--value-lr must be positive, got {value_lr}")
+        overrides["value_lr"] = value_lr
     if threads is not None:
         overrides["threads"] = threads
     if mode not in ("alignment", "max"):

@@ -41,7 +41,9 @@ class DoubleCheckConfig:
     # return tokens move with it, γ^(p−j) · (R_i − R_t) at position j, so every window
     # is a consistent return-to-go sequence, as in the training data)
     candidate_history: CandidateHistory = "current"
-    bf16: bool = True  # bf16 autocast of the forward passes (2× faster at N ≥ 32 here)
+    # bf16 autocast of the reconstruction pass that proposes the N actions (2× faster at
+    # N ≥ 32 here); the value pass and the selection are always fp32 (see ``act``)
+    bf16: bool = True
 
     def __post_init__(self) -> None:
         if not self.values and self.num_candidates != 1:
@@ -238,7 +240,13 @@ class BatchedDoctorPolicy(ReturnConditionedHistory):
                 candidate_returns, repeat(states), repeat(actions), repeat(timesteps), visible
             )
             candidate_actions = recon["actions"][:, p].float()  # (E·N, act_dim)
-            if self.config.values:
+        if self.config.values:
+            # The value pass and the choice run in fp32 whatever ``bf16`` says: the N
+            # candidates' q differ by far less than bf16's resolution (≈ 3 digits),
+            # and in bf16 they tie at most steps (docs/alignment.md, q resolution).
+            # One value pass per history serves all N candidates, so this costs little.
+            # (``paper`` design: its latents come from the reconstruction pass above.)
+            with torch.autocast(device.type, enabled=False):
                 q_normed = self.doctor.candidate_values(
                     candidate_returns,
                     states,
@@ -246,7 +254,7 @@ class BatchedDoctorPolicy(ReturnConditionedHistory):
                     timesteps,
                     p,
                     candidate_actions,
-                    recon_latents=recon["latents"],
+                    recon_latents=recon["latents"].float(),
                 ).float()
         if not self.config.values:  # MTM: no value head, one candidate (the target)
             picked_only: np.ndarray = candidate_actions.view(e, -1).cpu().numpy()

@@ -113,6 +113,8 @@ def run_alignment(
                         cache_tag += f"_{candidate_history}"
                     if not bf16:
                         cache_tag += "_fp32"
+                    elif n > 1:  # bf16 proposals, fp32 q (older caches: bf16 q, no tag)
+                        cache_tag += "_q32"
                     if episodes != 10:  # (10, the default, keeps the older cache names)
                         cache_tag += f"_ep{episodes}"
                     summary_path = run_dir / "train_summary.json"
