@@ -50,7 +50,7 @@ def main() -> None:
     parser.add_argument("--window-fraction", type=float, default=0.5)
     parser.add_argument("--target", type=float, default=None)
     parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument("--bf16", action=argparse.BooleanOptionalAction, default=True)
+    parser.add_argument("--bf16", action=argparse.BooleanOptionalAction, default=False)
     parser.add_argument("--out", default="docs/results/value_ranking.json")
     args = parser.parse_args()
     started = time.perf_counter()

@@ -115,12 +115,10 @@ def test_shifted_candidates_change_q_only_past_the_first_step(agent: Agent) -> N
 
 
 def test_q_is_fp32_under_bf16_proposals(agent: Agent) -> None:
-    """With the bf16 reconstruction pass (the default), the candidates' q are still the
+    """With the bf16 reconstruction pass (``bf16=True``), the candidates' q are still the
     fp32 value of their actions: in bf16 they would tie (docs/alignment.md)."""
-    policy = agent.batched_policy(
-        np.array([10.0]), DoubleCheckConfig(num_candidates=32, return_window=20.0), seed=2
-    )
-    assert policy.config.bf16
+    config = DoubleCheckConfig(num_candidates=32, return_window=20.0, bf16=True)
+    policy = agent.batched_policy(np.array([10.0]), config, seed=2)
     env = make_env(agent.task)
     policy.act(env.reset(seed=0)[0][None])
     returns, states, actions, timesteps, p = policy.window()  # the window act() used

@@ -424,9 +424,10 @@ def experiment_alignment(
         bool,
         typer.Option(
             "--bf16/--no-bf16",
-            help="bf16 autocast of Doctor's / MTM's evaluation passes (DT has none).",
+            help="bf16 autocast of Doctor's / MTM's action-proposing pass (q is always "
+            "fp32; DT has none).",
         ),
-    ] = True,
+    ] = False,
     value_design: Annotated[
         str | None, typer.Option(help="Doctor's value head: causal | paper | iql.")
     ] = None,

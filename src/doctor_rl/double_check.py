@@ -41,9 +41,11 @@ class DoubleCheckConfig:
     # return tokens move with it, γ^(p−j) · (R_i − R_t) at position j, so every window
     # is a consistent return-to-go sequence, as in the training data)
     candidate_history: CandidateHistory = "current"
-    # bf16 autocast of the reconstruction pass that proposes the N actions (2× faster at
-    # N ≥ 32 here); the value pass and the selection are always fp32 (see ``act``)
-    bf16: bool = True
+    # bf16 autocast of the reconstruction pass that proposes the N actions (≈ 1.5–2×
+    # faster at N ≥ 32 here). Off by default: bf16 rounds the candidate actions to ≈ 3
+    # digits, more than ±δ moves them, so their differences become rounding noise
+    # (docs/alignment.md). The value pass and the choice are always fp32 (see ``act``).
+    bf16: bool = False
 
     def __post_init__(self) -> None:
         if not self.values and self.num_candidates != 1:

@@ -49,7 +49,7 @@ def run_alignment(
     return_window_fraction: float = 0.05,
     selection_mode: SelectionMode = "alignment",
     candidate_history: CandidateHistory = "current",
-    bf16: bool = True,
+    bf16: bool = False,
     episodes: int = 10,
     discount: float = 1.0,
     progress: bool = True,

@@ -148,8 +148,8 @@ def run_cell(cell: Cell, out: Path, progress: bool = False) -> dict[str, Any]:
     eval_started = time.perf_counter()
     for folder in saved:
         tag = f"N{cell.num_candidates}_ep{cell.episodes}"
-        if cell.method == "doctor" and cell.num_candidates > 1:
-            tag += "_q32"  # q in fp32 (older caches, without the tag, chose by bf16 q)
+        if cell.method in ("doctor", "mtm") and not check.bf16:
+            tag += "_fp32"  # (older caches, without the tag, ran in bf16)
         cache = run_dir / "eval" / f"bench_{folder.stem}_{tag}.json"
         if cache.exists():
             payload = json.loads(cache.read_text())
@@ -177,7 +177,7 @@ def run_cell(cell: Cell, out: Path, progress: bool = False) -> dict[str, Any]:
         "run": str(run_dir),
         "config": config.to_dict(),
         "dataset": {k: dataset_record.get(k) for k in ("spec", "source", "content_hash", "label")},
-        "double_check": check.to_dict() if cell.method == "doctor" else None,
+        "double_check": check.to_dict() if cell.method in ("doctor", "mtm") else None,
         "checkpoints": scores,
         "last": scores[-1],
         "best": max(scores, key=lambda s: s["normalized_mean"]),
