@@ -4,10 +4,14 @@
         [--window-fraction 0.05] [--out docs/results/q_resolution.json]
 
 Plays one episode (seed 0, target = the data's best return) with the double check
-twice, once with the evaluation's bf16 autocast and once in fp32, and records per step
-the number of distinct q among the N candidates and their spread (max − min, return
-units). If the spread is below bf16's resolution the candidates tie, and the choice
-among them is made by the tie-break (the first index: a random candidate), not by q.
+twice, once with the proposing pass in bf16 (``DoubleCheckConfig(bf16=True)``) and once
+all in fp32 (the default), and records per step the number of distinct candidate
+actions and q among the N candidates and the q spread (max − min, return units).
+
+Before the value pass was taken out of the autocast (commit 49eaa18) the bf16 run had
+bf16 q, which tied at most steps (``docs/results/q_resolution_hopper-mr_{5k,20k}.json``,
+``maze2d-umaze.json``); since then q is fp32 in both runs and the bf16 run shows how
+far bf16 rounds the proposals themselves.
 """
 
 from __future__ import annotations
@@ -47,11 +51,12 @@ def main() -> None:
         policy = agent.batched_policy(np.array([target]), check, seed=0)
         env = make_env(agent.task)
         obs, _ = env.reset(seed=0)
-        distinct, spread = [], []
+        distinct, spread, distinct_actions = [], [], []
         for _ in range(args.steps):
             action = policy.act(obs[None])[0]
             q = policy.last_candidates["q"][0]
             distinct.append(len(np.unique(q)))
+            distinct_actions.append(len(np.unique(policy.last_candidates["actions"][0], axis=0)))
             spread.append(float(q.max() - q.min()))
             obs, reward, terminated, truncated, _ = env.step(action)
             policy.observe(np.array([reward]))
@@ -61,6 +66,7 @@ def main() -> None:
         rows[name] = {
             "steps": len(distinct),
             "distinct_q_mean": float(np.mean(distinct)),
+            "distinct_actions_mean": float(np.mean(distinct_actions)),
             "distinct_q_min": int(np.min(distinct)),
             "steps_all_tied": int(np.sum(np.array(distinct) == 1)),
             "q_spread_mean": float(np.mean(spread)),
