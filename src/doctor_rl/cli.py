@@ -434,6 +434,10 @@ def experiment_alignment(
     value_lr: Annotated[
         float | None, typer.Option(help="Doctor's Q-head learning rate (preset: 1e-4).")
     ] = None,
+    expectile: Annotated[
+        float | None,
+        typer.Option(help="Doctor's TD expectile ν (paper: 0.7 gym, 0.9 Maze2D, 0.8 Adroit)."),
+    ] = None,
     threads: Annotated[int | None, typer.Option(help="torch threads for training.")] = None,
     quiet: Annotated[bool, typer.Option("--quiet")] = False,
 ) -> None:
@@ -461,6 +465,10 @@ def experiment_alignment(
         if value_lr <= 0:
             raise ValueError(f"--value-lr must be positive, got {value_lr}")
         overrides["value_lr"] = value_lr
+    if expectile is not None:
+        if not 0 < expectile < 1:
+            raise ValueError(f"--expectile must be in (0, 1), got {expectile}")
+        overrides["expectile"] = expectile
     if threads is not None:
         overrides["threads"] = threads
     if mode not in ("alignment", "max"):

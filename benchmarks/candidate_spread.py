@@ -1,0 +1,103 @@
+"""How different are the double check's N candidate actions, and does q follow their returns?
+
+    python benchmarks/candidate_spread.py RUN [--steps 150] [--num-candidates 64]
+        [--fractions 0.05,0.5] [--targets 0.5,1.3] [--out docs/results/candidate_spread.json]
+
+For each δ (as a fraction of the data's best return), each kind of candidate window
+(``current``: only the current return token differs; ``shifted``: the past return
+tokens move with it) and each target (a multiple of the data's best return), plays one
+episode (seed 0) with the double check in fp32 and records per step the spread of the
+N candidate actions (std over candidates, mean over action dimensions), the std of
+their q (return units) and the Pearson correlation between the candidates' returns
+R_i and their q. If the actions hardly differ, no choice among them can move the
+achieved return, whatever q says.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+import doctor_rl
+from doctor_rl.double_check import DoubleCheckConfig
+from doctor_rl.envs import make_env
+from doctor_rl.files import write_json
+from doctor_rl.provenance import code_version
+
+
+def _floats(text: str) -> list[float]:
+    return [float(v) for v in text.split(",") if v.strip()]
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("run")
+    parser.add_argument("--steps", type=int, default=150)
+    parser.add_argument("--num-candidates", type=int, default=64)
+    parser.add_argument("--fractions", default="0.05,0.5")
+    parser.add_argument("--targets", default="0.5,1.3")
+    parser.add_argument("--out", default="docs/results/candidate_spread.json")
+    args = parser.parse_args()
+    started = time.perf_counter()
+    agent = doctor_rl.load(args.run)
+    best = agent.normalization.dataset_return_max
+    rows = []
+    for fraction in _floats(args.fractions):
+        for history in ("current", "shifted"):
+            for factor in _floats(args.targets):
+                check = DoubleCheckConfig(
+                    num_candidates=args.num_candidates,
+                    return_window_fraction=fraction,
+                    candidate_history=history,  # type: ignore[arg-type]
+                )
+                policy = agent.batched_policy(np.array([factor * best]), check, seed=0)
+                env = make_env(agent.task)
+                obs, _ = env.reset(seed=0)
+                spread, q_std, corr = [], [], []
+                for _ in range(args.steps):
+                    action = policy.act(obs[None])[0]
+                    chosen = policy.last_candidates
+                    spread.append(float(chosen["actions"][0].std(axis=0).mean()))
+                    q = chosen["q"][0]
+                    q_std.append(float(q.std()))
+                    if q.std() > 0:
+                        corr.append(float(np.corrcoef(chosen["returns"][0], q)[0, 1]))
+                    obs, reward, terminated, truncated, _ = env.step(action)
+                    policy.observe(np.array([reward]))
+                    if terminated or truncated:
+                        break
+                row = {
+                    "window_fraction": fraction,
+                    "candidate_history": history,
+                    "target": factor * best,
+                    "target_factor": factor,
+                    "steps": len(spread),
+                    "action_std_mean": float(np.mean(spread)),
+                    "q_std_mean": float(np.mean(q_std)),
+                    "corr_return_q_mean": float(np.mean(corr)) if corr else None,
+                }
+                rows.append(row)
+                print(row, flush=True)
+    write_json(
+        Path(args.out),
+        {
+            "command": "python benchmarks/candidate_spread.py " + " ".join(sys.argv[1:]),
+            "run": str(args.run),
+            "task": agent.task.name,
+            "dataset": agent.dataset_record,
+            "config": agent.config.to_dict(),
+            "num_candidates": args.num_candidates,
+            "data_best_return": best,
+            "rows": rows,
+            "code_version": code_version(),
+            "wall_s": round(time.perf_counter() - started, 1),
+        },
+    )
+
+
+if __name__ == "__main__":
+    main()
