@@ -17,17 +17,14 @@ far bf16 rounds the proposals themselves.
 from __future__ import annotations
 
 import argparse
-import sys
 import time
-from pathlib import Path
 
 import numpy as np
 
 import doctor_rl
+from _diag import write_run_result
 from doctor_rl.double_check import DoubleCheckConfig
 from doctor_rl.envs import make_env
-from doctor_rl.files import write_json
-from doctor_rl.provenance import code_version
 
 
 def main() -> None:
@@ -72,22 +69,16 @@ def main() -> None:
             "q_spread_mean": float(np.mean(spread)),
         }
         print(name, rows[name], flush=True)
-    write_json(
-        Path(args.out),
-        {
-            "command": "python benchmarks/q_resolution.py " + " ".join(sys.argv[1:]),
-            "run": str(args.run),
-            "task": agent.task.name,
-            "dataset": agent.dataset_record,
-            "config": agent.config.to_dict(),
-            "num_candidates": args.num_candidates,
-            "window_fraction": args.window_fraction,
-            "target": target,
-            "return_scale": agent.normalization.return_scale,
-            "results": rows,
-            "code_version": code_version(),
-            "wall_s": round(time.perf_counter() - started, 1),
-        },
+    write_run_result(
+        args.out,
+        args.run,
+        agent,
+        started,
+        num_candidates=args.num_candidates,
+        window_fraction=args.window_fraction,
+        target=target,
+        return_scale=agent.normalization.return_scale,
+        results=rows,
     )
 
 
