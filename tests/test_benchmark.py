@@ -68,6 +68,36 @@ def test_a_cell_killed_mid_run_is_resumed(maze_data: Path, tmp_path: Path) -> No
     assert again == result
 
 
+def test_a_cell_evaluated_under_another_double_check_is_evaluated_again(
+    maze_data: Path, tmp_path: Path
+) -> None:
+    """A finished Doctor cell from an older version (bf16 double check, no record of
+    it) is evaluated again on the next run; its training is not redone."""
+    cell = Cell("maze2d-umaze", "doctor", 0, "tiny", episodes=2, num_candidates=2)
+    out = tmp_path / "bench"
+    result = run_cell(cell, out)
+    assert result["double_check"]["bf16"] is False
+    path = out / "cells" / f"{cell.name}.json"
+    stale = dict(result)
+    del stale["double_check"]
+    path.write_text(json.dumps(stale))
+    evals = out / "runs" / cell.name / "eval"
+    for cache in evals.glob("*.json"):
+        cache.unlink()
+    again = run_cell(cell, out)
+    assert again["double_check"] == result["double_check"]
+    assert again["resumed_from_step"] == 6  # the final checkpoint: nothing trained again
+    metrics = (out / "runs" / cell.name / "metrics.csv").read_text().splitlines()
+    assert [int(line.split(",")[0]) for line in metrics[1:]] == [1, 2, 3, 4, 5, 6]
+    assert sorted(c.name for c in evals.glob("*.json")) == [
+        "bench_step_00000003_N2_ep2_fp32.json",
+        "bench_step_00000006_N2_ep2_fp32.json",
+    ]
+    assert [c["returns"] for c in again["checkpoints"]] == [
+        c["returns"] for c in result["checkpoints"]
+    ]
+
+
 def test_report_sums_and_marks_local_data(tmp_path: Path) -> None:
     def cell(task: str, method: str, seed: int, last: float, best: float) -> dict[str, object]:
         score = {"normalized_mean": last, "step": 2}

@@ -129,12 +129,17 @@ def run_cell(cell: Cell, out: Path, progress: bool = False) -> dict[str, Any]:
     from doctor_rl.double_check import DoubleCheckConfig
     from doctor_rl.evaluate import EvaluatedAgent, evaluate
 
+    if cell.method not in BENCHMARK_METHODS:
+        raise ValueError(f"unknown method '{cell.method}' ({', '.join(BENCHMARK_METHODS)})")
+    ours_evaluated = cell.method in ("doctor", "mtm")  # evaluated by our double check
+    check = DoubleCheckConfig(num_candidates=cell.num_candidates, mode="alignment")
     path = out / "cells" / f"{cell.name}.json"
     if path.exists():
         finished: dict[str, Any] = json.loads(path.read_text())
-        return finished
-    if cell.method not in BENCHMARK_METHODS:
-        raise ValueError(f"unknown method '{cell.method}' ({', '.join(BENCHMARK_METHODS)})")
+        # A Doctor / MTM cell evaluated under another double-check config (e.g. the
+        # bf16 one of older versions) is evaluated again; its training is reused.
+        if not ours_evaluated or finished.get("double_check") == check.to_dict():
+            return finished
     run_dir = out / "runs" / cell.name
     started = time.perf_counter()
     external = cell.method in D3RLPY_METHODS
@@ -143,12 +148,11 @@ def run_cell(cell: Cell, out: Path, progress: bool = False) -> dict[str, Any]:
     else:
         config, resumed_from, saved = _train_ours(cell, run_dir, progress)
     train_wall = time.perf_counter() - started
-    check = DoubleCheckConfig(num_candidates=cell.num_candidates, mode="alignment")
     scores = []
     eval_started = time.perf_counter()
     for folder in saved:
         tag = f"N{cell.num_candidates}_ep{cell.episodes}"
-        if cell.method in ("doctor", "mtm") and not check.bf16:
+        if ours_evaluated and not check.bf16:
             tag += "_fp32"  # (older caches, without the tag, ran in bf16)
         cache = run_dir / "eval" / f"bench_{folder.stem}_{tag}.json"
         if cache.exists():
@@ -177,7 +181,7 @@ def run_cell(cell: Cell, out: Path, progress: bool = False) -> dict[str, Any]:
         "run": str(run_dir),
         "config": config.to_dict(),
         "dataset": {k: dataset_record.get(k) for k in ("spec", "source", "content_hash", "label")},
-        "double_check": check.to_dict() if cell.method in ("doctor", "mtm") else None,
+        "double_check": check.to_dict() if ours_evaluated else None,
         "checkpoints": scores,
         "last": scores[-1],
         "best": max(scores, key=lambda s: s["normalized_mean"]),
