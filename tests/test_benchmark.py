@@ -45,6 +45,8 @@ def test_two_cell_benchmark_and_report(maze_data: Path, tmp_path: Path) -> None:
     assert summary["table"]["maze2d-umaze"]["doctor"]["last"]["mean"] == pytest.approx(
         doctor["last"]["normalized_mean"], abs=0.01
     )
+    commands = json.loads((out / "commands.json").read_text())["commands"]
+    assert len(commands) == 1 and commands[0]["cells"] == 2 and commands[0]["wall_s"] > 0
     # A finished cell is skipped, and `report` rebuilds the table from the JSONs alone.
     (out / "benchmark.md").unlink()
     rebuilt = runner.invoke(app, ["report", str(out)])

@@ -265,12 +265,15 @@ def run_benchmark(
     ]
     out.mkdir(parents=True, exist_ok=True)
     started = time.perf_counter()
-    run_cells(cells, out, executor, address, progress)
+    # The command is recorded when it starts (wall_s None until it finishes), so a
+    # sweep that is stopped on the way still says what ran.
     runs = out / "commands.json"
     history = json.loads(runs.read_text())["commands"] if runs.exists() else []
-    history.append(
-        {"command": command, "wall_s": round(time.perf_counter() - started, 1), "cells": len(cells)}
-    )
+    entry: dict[str, Any] = {"command": command, "wall_s": None, "cells": len(cells)}
+    history.append(entry)
+    write_json(runs, {"commands": history})
+    run_cells(cells, out, executor, address, progress)
+    entry["wall_s"] = round(time.perf_counter() - started, 1)
     write_json(runs, {"commands": history})
     return report(out)
 
@@ -375,5 +378,6 @@ def format_table(summary: dict[str, Any]) -> str:
         + f"; code {', '.join(summary['code_versions'])}."
     )
     for entry in summary["commands"]:
-        lines.append(f"Command: `{entry['command']}` ({entry['cells']} cells, {entry['wall_s']} s)")
+        wall = "stopped before the end" if entry["wall_s"] is None else f"{entry['wall_s']} s"
+        lines.append(f"Command: `{entry['command']}` ({entry['cells']} cells, {wall})")
     return "\n".join(lines) + "\n"
