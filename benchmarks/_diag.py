@@ -1,14 +1,47 @@
-"""The provenance every diagnostic of a trained run writes with its rows."""
+"""What the diagnostics of a trained run share: playing one episode with the double
+check, and the provenance written with their rows."""
 
 from __future__ import annotations
 
 import sys
 import time
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
+from doctor_rl.double_check import DoubleCheckConfig
+from doctor_rl.envs import make_env
 from doctor_rl.files import write_json
 from doctor_rl.provenance import code_version
+
+
+def play_double_check(
+    agent: Any,
+    target: float,
+    check: DoubleCheckConfig,
+    max_steps: int | None = None,
+    seed: int = 0,
+) -> Iterator[tuple[float, dict[str, np.ndarray], float]]:
+    """One episode (environment and candidate draws seeded ``seed``) of the double
+    check aiming at ``target``; after every step yields the step's target R_t, the
+    policy's ``last_candidates`` (returns, q, chosen, actions) and the reward. Stops at
+    the episode's end or after ``max_steps``."""
+    policy = agent.batched_policy(np.array([target]), check, seed=seed)
+    env = make_env(agent.task)
+    obs, _ = env.reset(seed=seed)
+    step = 0
+    while max_steps is None or step < max_steps:
+        current = float(policy.current_targets[0])
+        action = policy.act(obs[None])[0]
+        candidates = policy.last_candidates
+        obs, reward, terminated, truncated, _ = env.step(action)
+        policy.observe(np.array([reward]))
+        yield current, candidates, float(reward)
+        step += 1
+        if terminated or truncated:
+            break
 
 
 def write_run_result(out: str, run: str, agent: Any, started: float, **fields: Any) -> None:

@@ -21,9 +21,8 @@ import time
 import numpy as np
 
 import doctor_rl
-from _diag import write_run_result
+from _diag import play_double_check, write_run_result
 from doctor_rl.double_check import DoubleCheckConfig
-from doctor_rl.envs import make_env
 
 
 def _floats(text: str) -> list[float]:
@@ -51,22 +50,13 @@ def main() -> None:
                     return_window_fraction=fraction,
                     candidate_history=history,  # type: ignore[arg-type]
                 )
-                policy = agent.batched_policy(np.array([factor * best]), check, seed=0)
-                env = make_env(agent.task)
-                obs, _ = env.reset(seed=0)
                 spread, q_std, corr = [], [], []
-                for _ in range(args.steps):
-                    action = policy.act(obs[None])[0]
-                    chosen = policy.last_candidates
+                for _, chosen, _ in play_double_check(agent, factor * best, check, args.steps):
                     spread.append(float(chosen["actions"][0].std(axis=0).mean()))
                     q = chosen["q"][0]
                     q_std.append(float(q.std()))
                     if q.std() > 0:
                         corr.append(float(np.corrcoef(chosen["returns"][0], q)[0, 1]))
-                    obs, reward, terminated, truncated, _ = env.step(action)
-                    policy.observe(np.array([reward]))
-                    if terminated or truncated:
-                        break
                 row = {
                     "window_fraction": fraction,
                     "candidate_history": history,

@@ -18,9 +18,8 @@ import time
 import numpy as np
 
 import doctor_rl
-from _diag import write_run_result
+from _diag import play_double_check, write_run_result
 from doctor_rl.double_check import DoubleCheckConfig
-from doctor_rl.envs import make_env
 
 
 def main() -> None:
@@ -41,17 +40,11 @@ def main() -> None:
             return_window_fraction=args.window_fraction,
             candidate_history=args.candidate_history,
         )
-        policy = agent.batched_policy(np.array([target]), check, seed=0)
-        env = make_env(agent.task)
-        obs, _ = env.reset(seed=0)
         below = above = at_max = at_min = 0
         offsets, q_minus_target = [], []
         episode_return = 0.0
         steps = 0
-        while True:
-            current = float(policy.current_targets[0])
-            action = policy.act(obs[None])[0]
-            chosen = policy.last_candidates
+        for current, chosen, reward in play_double_check(agent, target, check):
             q, index = chosen["q"][0], int(chosen["chosen"][0])
             below += int(q.max() < current)
             above += int(q.min() > current)
@@ -59,12 +52,8 @@ def main() -> None:
             at_min += int(index == int(q.argmin()))
             offsets.append(float(chosen["returns"][0][index] - current))
             q_minus_target.append(float(q[index] - current))
-            obs, reward, terminated, truncated, _ = env.step(action)
-            policy.observe(np.array([reward]))
-            episode_return += float(reward)
+            episode_return += reward
             steps += 1
-            if terminated or truncated:
-                break
         row = {
             "target": target,
             "episode_return": episode_return,

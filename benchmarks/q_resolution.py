@@ -22,9 +22,8 @@ import time
 import numpy as np
 
 import doctor_rl
-from _diag import write_run_result
+from _diag import play_double_check, write_run_result
 from doctor_rl.double_check import DoubleCheckConfig
-from doctor_rl.envs import make_env
 
 
 def main() -> None:
@@ -45,20 +44,12 @@ def main() -> None:
             return_window_fraction=args.window_fraction,
             bf16=bf16,
         )
-        policy = agent.batched_policy(np.array([target]), check, seed=0)
-        env = make_env(agent.task)
-        obs, _ = env.reset(seed=0)
         distinct, spread, distinct_actions = [], [], []
-        for _ in range(args.steps):
-            action = policy.act(obs[None])[0]
-            q = policy.last_candidates["q"][0]
+        for _, candidates, _ in play_double_check(agent, target, check, args.steps):
+            q = candidates["q"][0]
             distinct.append(len(np.unique(q)))
-            distinct_actions.append(len(np.unique(policy.last_candidates["actions"][0], axis=0)))
+            distinct_actions.append(len(np.unique(candidates["actions"][0], axis=0)))
             spread.append(float(q.max() - q.min()))
-            obs, reward, terminated, truncated, _ = env.step(action)
-            policy.observe(np.array([reward]))
-            if terminated or truncated:
-                break
         name = "bf16" if bf16 else "fp32"
         rows[name] = {
             "steps": len(distinct),

@@ -113,7 +113,7 @@ class Doctor(nn.Module):
                     timesteps.repeat_interleave(repeats, 0),
                     visible,
                 )["latents"]
-            latent = recon_latents[:, position, STATE]
+            latent = recon_latents[:, position, STATE].float()  # (bf16 under autocast)
         else:
             history = self.transformer.value_latents(states, actions, timesteps)[:, position]
             latent = history.repeat_interleave(repeats, 0)

@@ -247,7 +247,8 @@ class BatchedDoctorPolicy(ReturnConditionedHistory):
             # candidates' q differ by far less than bf16's resolution (≈ 3 digits),
             # and in bf16 they tie at most steps (docs/alignment.md, q resolution).
             # One value pass per history serves all N candidates, so this costs little.
-            # (``paper`` design: its latents come from the reconstruction pass above.)
+            # (``paper`` design: its latents come from the reconstruction pass above;
+            # ``candidate_values`` casts the one position it reads to fp32.)
             with torch.autocast(device.type, enabled=False):
                 q_normed = self.doctor.candidate_values(
                     candidate_returns,
@@ -256,7 +257,7 @@ class BatchedDoctorPolicy(ReturnConditionedHistory):
                     timesteps,
                     p,
                     candidate_actions,
-                    recon_latents=recon["latents"].float(),
+                    recon_latents=recon["latents"],
                 ).float()
         if not self.config.values:  # MTM: no value head, one candidate (the target)
             picked_only: np.ndarray = candidate_actions.view(e, -1).cpu().numpy()
