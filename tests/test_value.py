@@ -2,7 +2,7 @@ from __future__ import annotations
 
 import torch
 
-from doctor_rl.value import ValueHead, expectile_loss, td_loss, td_pairs
+from doctor_rl.value import ValueHead, expectile_loss, nstep_targets, td_loss, td_pairs
 
 
 def test_expectile_loss_weights() -> None:
@@ -48,3 +48,40 @@ def test_episode_ends_anchor_q_and_the_floor_lifts_targets() -> None:
     floor = torch.tensor([[10.0, 0.0, 3.0]])
     lifted = td_loss(*common, end, discount=1.0, expectile=0.5, floor=floor)
     torch.testing.assert_close(lifted["td"], torch.tensor(0.5 * (100 + 36 + 9) / 3))
+
+
+def test_nstep_targets_by_hand() -> None:
+    """n-step targets inside a window, against hand-computed values: a full chain, a
+    terminal inside the chain, and a chain cut by the window's end (bootstraps from the
+    last valid step's value); n = 1 is Eq. 5."""
+    rewards = torch.tensor([[1.0, 2.0, 3.0, 4.0], [1.0, 2.0, 3.0, 4.0]])
+    value = torch.tensor([[10.0, 20.0, 30.0, 40.0], [10.0, 20.0, 30.0, 40.0]])
+    mask = torch.tensor([[True, True, True, True], [True, True, True, False]])
+    terminations = torch.tensor([[False, False, False, False], [False, True, False, False]])
+    bootstrap, terminal = td_pairs(mask, terminations)
+    g = 0.5
+    one = nstep_targets(rewards, value, bootstrap, terminal, g, 1)
+    torch.testing.assert_close(one[0, :3], torch.tensor([1 + g * 20, 2 + g * 30, 3 + g * 40]))
+    torch.testing.assert_close(one[1, :2], torch.tensor([1 + g * 20, 2.0]))
+    three = nstep_targets(rewards, value, bootstrap, terminal, g, 3)
+    # row 0: t=0 full 3 steps; t=1 two rewards then the window ends at 3 (value 40);
+    # t=2 one step to 3, whose successor is outside: 3 + g·40.
+    expected = [1 + g * 2 + g * g * 3 + g**3 * 40, 2 + g * 3 + g * g * 40, 3 + g * 40]
+    torch.testing.assert_close(three[0, :3], torch.tensor(expected))
+    # row 1: step 1 is terminal, so from t=0 the chain stops there with no bootstrap.
+    torch.testing.assert_close(three[1, :2], torch.tensor([1 + g * 2, 2.0]))
+
+
+def test_td_loss_with_one_step_matches_eq5_and_more_steps_carry_rewards_further() -> None:
+    head, target = _constant_head(0.0), _constant_head(5.0)
+    latents = torch.zeros(1, 4, 4)
+    actions = torch.zeros(1, 4, 2)
+    rewards = torch.tensor([[1.0, 1.0, 1.0, 1.0]])
+    mask = torch.ones(1, 4, dtype=torch.bool)
+    no_end = torch.zeros(1, 4, dtype=torch.bool)
+    common = (head, target, latents, latents, actions, rewards, mask, no_end)
+    one = td_loss(*common, discount=1.0, expectile=0.5, steps=1)
+    torch.testing.assert_close(one["td"], torch.tensor(0.5 * 3 * 36.0 / 3))
+    # n = 3 from t=0: 1 + 1 + 1 + 5; t=1: 1 + 1 + 5 (cut at 3); t=2: 1 + 5.
+    three = td_loss(*common, discount=1.0, expectile=0.5, steps=3)
+    torch.testing.assert_close(three["td"], torch.tensor(0.5 * (64 + 49 + 36) / 3))

@@ -249,6 +249,9 @@ def train(
     steps: Annotated[int | None, typer.Option(help="Override the preset's step count.")] = None,
     discount: Annotated[float | None, typer.Option(help="Override γ.")] = None,
     value_design: Annotated[str | None, typer.Option(help="causal, paper or iql.")] = None,
+    td_steps: Annotated[
+        int | None, typer.Option(help="n of Doctor's n-step TD target (preset: 1).")
+    ] = None,
     bf16: Annotated[bool | None, typer.Option("--bf16/--no-bf16", help="bf16 autocast.")] = None,
     threads: Annotated[int | None, typer.Option(help="torch threads.")] = None,
     device: Annotated[
@@ -274,6 +277,7 @@ def train(
             ("steps", steps),
             ("discount", discount),
             ("value_design", value_design),
+            ("td_steps", td_steps),
             ("bf16", bf16),
             ("threads", threads),
             ("device", device),
@@ -438,6 +442,9 @@ def experiment_alignment(
         float | None,
         typer.Option(help="Doctor's TD expectile ν (paper: 0.7 gym, 0.9 Maze2D, 0.8 Adroit)."),
     ] = None,
+    td_steps: Annotated[
+        int | None, typer.Option(help="n of Doctor's n-step TD target (preset: 1).")
+    ] = None,
     threads: Annotated[int | None, typer.Option(help="torch threads for training.")] = None,
     quiet: Annotated[bool, typer.Option("--quiet")] = False,
 ) -> None:
@@ -469,6 +476,10 @@ def experiment_alignment(
         if not 0 < expectile < 1:
             raise ValueError(f"--expectile must be in (0, 1), got {expectile}")
         overrides["expectile"] = expectile
+    if td_steps is not None:
+        if td_steps < 1:
+            raise ValueError(f"--td-steps must be ≥ 1, got {td_steps}")
+        overrides["td_steps"] = td_steps
     if threads is not None:
         overrides["threads"] = threads
     if mode not in ("alignment", "max"):

@@ -68,6 +68,9 @@ class TrainConfig:
     # Lower-bound the TD target by the data's return-to-go (Monte-Carlo floor, as in
     # MCAC, Wilcox et al. 2022): anchors q to returns the data shows are reachable.
     value_mc_floor: bool = False
+    # n of the n-step TD target inside the window (1: Eq. 5 as written; the released
+    # code uses n-step targets): longer chains carry the return further per update.
+    td_steps: int = 1
     mask_ratios: tuple[float, ...] = (0.6, 0.7, 0.8, 0.85, 0.9, 0.95, 1.0)  # paper D.1
     inference_mask_prob: float = 0.5  # share of batches masked like inference (MTM's AUTO_MASK)
     state_std_floor: float = 1e-3  # lower bound on the state std used for z-scoring

@@ -175,6 +175,7 @@ def joint_loss(
         config.discount,
         expectile,
         floor=returns if config.value_mc_floor else None,
+        steps=config.td_steps,
     )
     losses["td"] = td["td"]
     losses["q_mean"] = td["q_mean"].detach()

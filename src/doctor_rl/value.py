@@ -17,7 +17,10 @@ Three designs, chosen by ``TrainConfig.value_design``:
 
 Eq. 5 is applied between consecutive valid steps of a window, bootstrapping from
 an EMA target copy of model and head; a terminal step's target is its reward; the
-last valid step of a window (its successor is outside) has no target.
+last valid step of a window (its successor is outside) has no target. With
+``TrainConfig.td_steps = n > 1`` the target is the n-step return inside the window
+(as the released code does): the rewards of up to n steps, then the bootstrap; a
+chain cut short by the window's end bootstraps from the last valid step's value.
 """
 
 from __future__ import annotations
@@ -80,6 +83,48 @@ def td_pairs(mask: Tensor, terminations: Tensor) -> tuple[Tensor, Tensor]:
     return bootstrap, terminal
 
 
+def nstep_targets(
+    rewards: Tensor,
+    value: Tensor,
+    bootstrap: Tensor,
+    terminal: Tensor,
+    discount: float,
+    steps: int,
+) -> Tensor:
+    """n-step TD targets inside the window, (B, K); ``value`` (B, K) is the EMA target's
+    value at every position. From position t: add ``γ^m r_{t+m}`` for m = 0 … n − 1,
+    stop at a terminal step (no bootstrap), bootstrap ``γ^n value_{t+n}`` after n steps,
+    and where the window ends first (position j's successor is outside) bootstrap from
+    ``value_j`` in place of ``r_j`` onwards. Positions without a target (neither
+    ``bootstrap`` nor ``terminal``) get 0 and are masked out by the caller."""
+    if steps < 1:
+        raise ValueError(f"td_steps must be ≥ 1, got {steps}")
+    batch, context = rewards.shape
+    target = torch.zeros_like(rewards)
+    for t in range(context):
+        acc = torch.zeros(batch, dtype=rewards.dtype, device=rewards.device)
+        scale = torch.ones_like(acc)
+        alive = bootstrap[:, t] | terminal[:, t]
+        out = torch.zeros_like(acc)
+        for m in range(min(steps, context - t)):
+            j = t + m
+            acc = acc + torch.where(alive, scale * rewards[:, j], torch.zeros_like(acc))
+            ends = alive & terminal[:, j]
+            out = torch.where(ends, acc, out)
+            goes_on = alive & bootstrap[:, j]
+            last = m == steps - 1 or j + 1 >= context
+            if last:
+                out = torch.where(
+                    goes_on, acc + scale * discount * value[:, min(j + 1, context - 1)], out
+                )
+            cut = alive & ~terminal[:, j] & ~bootstrap[:, j]  # window ends at j (m > 0)
+            out = torch.where(cut, acc - scale * rewards[:, j] + scale * value[:, j], out)
+            alive = goes_on & (not last)
+            scale = scale * discount
+        target[:, t] = out
+    return target
+
+
 def td_loss(
     head: ValueHead,
     target_head: ValueHead,
@@ -92,23 +137,23 @@ def td_loss(
     discount: float,
     expectile: float,
     floor: Tensor | None = None,
+    steps: int = 1,
 ) -> dict[str, Tensor]:
     """Eq. 5 over a batch of windows; ``latents`` (B, K, width) from the online model,
-    ``target_latents`` from the EMA target (no gradient). ``terminations`` marks the
-    steps whose target is their reward alone; ``floor`` (B, K), if given, lower-bounds
-    every target (the data's return-to-go: a Monte-Carlo floor)."""
+        ``target_latents`` from the EMA target (no gradient). ``terminations`` marks the
+        steps whose target is their reward alone; ``floor`` (B, K), if given, lower-bounds
+        every target (the data's return-to-go: a Monte-Carlo floor); ``steps`` is the n of the
+    n-step target (1: Eq. 5 as written)."""
     bootstrap, terminal = td_pairs(mask, terminations)
     used = bootstrap | terminal
     count = used.sum().clamp(min=1)
     zero = torch.zeros((), device=latents.device)
     with torch.no_grad():
         if head.design == "iql":
-            next_value = target_head.state_value(target_latents)
+            value = target_head.state_value(target_latents)
         else:
-            next_value = target_head.q(target_latents, actions)
-        successor = torch.zeros_like(rewards)
-        successor[:, :-1] = next_value[:, 1:].float()
-        target = rewards + discount * successor * bootstrap
+            value = target_head.q(target_latents, actions)
+        target = nstep_targets(rewards, value.float(), bootstrap, terminal, discount, steps)
         if floor is not None:
             target = torch.maximum(target, floor.float())
     if head.design == "iql":
