@@ -85,3 +85,22 @@ def test_td_loss_with_one_step_matches_eq5_and_more_steps_carry_rewards_further(
     # n = 3 from t=0: 1 + 1 + 1 + 5; t=1: 1 + 1 + 5 (cut at 3); t=2: 1 + 5.
     three = td_loss(*common, discount=1.0, expectile=0.5, steps=3)
     torch.testing.assert_close(three["td"], torch.tensor(0.5 * (64 + 49 + 36) / 3))
+
+
+def test_one_step_targets_equal_eq5_on_random_windows() -> None:
+    """n = 1 is exactly ``r_t + γ q̄_{t+1}`` (and ``r_t`` at terminals), bit for bit, on
+    random windows with padding and terminations."""
+    generator = torch.Generator().manual_seed(0)
+    rewards = torch.randn(64, 10, generator=generator)
+    value = 100 * torch.randn(64, 10, generator=generator)
+    lengths = torch.randint(1, 11, (64,), generator=generator)
+    mask = torch.arange(10)[None] < lengths[:, None]
+    terminations = (torch.rand(64, 10, generator=generator) < 0.1) & mask
+    bootstrap, terminal = td_pairs(mask, terminations)
+    successor = torch.zeros_like(rewards)
+    successor[:, :-1] = value[:, 1:]
+    eq5 = rewards + 0.99 * successor * bootstrap
+    used = bootstrap | terminal
+    assert used.any() and terminal.any()
+    new = nstep_targets(rewards, value, bootstrap, terminal, 0.99, 1)
+    assert torch.equal(new[used], eq5[used])
