@@ -11,7 +11,8 @@ the data's best return); at several steps t it branches: every candidate action 
 that step is executed from the same simulator state and history, and each branch is
 then played to the episode's end with the run's own policy at the same target
 (N = 1: no double check). Per branching state it reports the Spearman correlation
-between the candidates' q and their realised return from t (rewards from t on), and
+between the candidates' q and their realised return from t (rewards from t on,
+discounted by the run's γ as its q and return tokens are), and
 how much the realised returns of the candidates differ at all.
 """
 
@@ -96,6 +97,7 @@ def main() -> None:
                 realised[i] += reward
                 alive[i] = not terminated
             rewards = realised.copy()
+            weight = 1.0  # γ^(k) of the k-th step after t (the run's γ, as q's target)
             for _ in range(t + 1, horizon):
                 follow.observe(rewards)
                 if not alive.any():
@@ -106,7 +108,8 @@ def main() -> None:
                     if alive[i]:
                         branch_obs[i], rewards[i], terminated, _, _ = env.step(next_actions[i])
                         alive[i] = not terminated
-                realised += rewards
+                weight *= agent.config.discount
+                realised += weight * rewards
             rho = float(spearmanr(q, realised).statistic)
             rows.append(
                 {
