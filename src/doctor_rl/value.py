@@ -140,10 +140,10 @@ def td_loss(
     steps: int = 1,
 ) -> dict[str, Tensor]:
     """Eq. 5 over a batch of windows; ``latents`` (B, K, width) from the online model,
-        ``target_latents`` from the EMA target (no gradient). ``terminations`` marks the
-        steps whose target is their reward alone; ``floor`` (B, K), if given, lower-bounds
-        every target (the data's return-to-go: a Monte-Carlo floor); ``steps`` is the n of the
-    n-step target (1: Eq. 5 as written)."""
+    ``target_latents`` from the EMA target (no gradient). ``terminations`` marks the
+    steps whose target is their reward alone; ``floor`` (B, K), if given, lower-bounds
+    every target (the data's return-to-go: a Monte-Carlo floor); ``steps`` is the n of
+    the n-step target (1: Eq. 5 as written)."""
     bootstrap, terminal = td_pairs(mask, terminations)
     used = bootstrap | terminal
     count = used.sum().clamp(min=1)
