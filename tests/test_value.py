@@ -104,3 +104,43 @@ def test_one_step_targets_equal_eq5_on_random_windows() -> None:
     assert used.any() and terminal.any()
     new = nstep_targets(rewards, value, bootstrap, terminal, 0.99, 1)
     assert torch.equal(new[used], eq5[used])
+
+
+def _nstep_reference(rewards, value, bootstrap, terminal, discount, steps):
+    """The docstring of ``nstep_targets``, one (window, position) at a time."""
+    batch, context = rewards.shape
+    out = torch.zeros(batch, context, dtype=torch.float64)
+    for b in range(batch):
+        for t in range(context):
+            if not (bootstrap[b, t] or terminal[b, t]):
+                continue
+            total, scale = 0.0, 1.0
+            for m in range(steps):
+                j = t + m
+                if not (bootstrap[b, j] or terminal[b, j]):  # the window ends at j
+                    total += scale * float(value[b, j])
+                    break
+                total += scale * float(rewards[b, j])
+                if terminal[b, j]:
+                    break
+                if m == steps - 1 or j + 1 >= context:
+                    total += scale * discount * float(value[b, j + 1])
+                    break
+                scale *= discount
+            out[b, t] = total
+    return out
+
+
+def test_nstep_targets_match_a_per_position_reference_on_random_windows() -> None:
+    generator = torch.Generator().manual_seed(1)
+    rewards = torch.randn(16, 6, generator=generator)
+    value = 10 * torch.randn(16, 6, generator=generator)
+    lengths = torch.randint(1, 7, (16,), generator=generator)
+    mask = torch.arange(6)[None] < lengths[:, None]
+    terminations = (torch.rand(16, 6, generator=generator) < 0.15) & mask
+    bootstrap, terminal = td_pairs(mask, terminations)
+    used = bootstrap | terminal
+    for steps in (1, 2, 3, 6, 9):
+        fast = nstep_targets(rewards, value, bootstrap, terminal, 0.9, steps)
+        slow = _nstep_reference(rewards, value, bootstrap, terminal, 0.9, steps)
+        torch.testing.assert_close(fast[used].double(), slow[used], rtol=1e-5, atol=1e-4)

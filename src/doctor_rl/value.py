@@ -99,29 +99,34 @@ def nstep_targets(
     ``bootstrap`` nor ``terminal``) get 0 and are masked out by the caller."""
     if steps < 1:
         raise ValueError(f"td_steps must be ≥ 1, got {steps}")
-    batch, context = rewards.shape
+    context = rewards.shape[1]
+    index = torch.arange(context, device=rewards.device)
+
+    def ahead(x: Tensor, m: int) -> Tensor:
+        """``x`` at position t + m for every t (the last position where that is past
+        the window; those entries are never used: the chain stops at the window's end)."""
+        return x[:, torch.clamp(index + m, max=context - 1)]
+
     target = torch.zeros_like(rewards)
-    for t in range(context):
-        acc = torch.zeros(batch, dtype=rewards.dtype, device=rewards.device)
-        scale = torch.ones_like(acc)
-        alive = bootstrap[:, t] | terminal[:, t]
-        out = torch.zeros_like(acc)
-        for m in range(min(steps, context - t)):
-            j = t + m
-            acc = acc + torch.where(alive, scale * rewards[:, j], torch.zeros_like(acc))
-            ends = alive & terminal[:, j]
-            out = torch.where(ends, acc, out)
-            goes_on = alive & bootstrap[:, j]
-            last = m == steps - 1 or j + 1 >= context
-            if last:
-                out = torch.where(
-                    goes_on, acc + scale * discount * value[:, min(j + 1, context - 1)], out
-                )
-            cut = alive & ~terminal[:, j] & ~bootstrap[:, j]  # window ends at j (m > 0)
-            out = torch.where(cut, acc - scale * rewards[:, j] + scale * value[:, j], out)
-            alive = goes_on & (not last)
-            scale = scale * discount
-        target[:, t] = out
+    zero = torch.zeros_like(rewards)
+    acc = zero
+    scale = torch.ones((), dtype=rewards.dtype, device=rewards.device)
+    alive = bootstrap | terminal
+    # One pass per chain step m, every start position t at once: position j = t + m.
+    for m in range(min(steps, context)):
+        reward, ends_here = ahead(rewards, m), ahead(terminal, m)
+        goes_on_here = ahead(bootstrap, m)
+        last = (index + m + 1 >= context) | (m == steps - 1)
+        acc = acc + torch.where(alive, scale * reward, zero)
+        target = torch.where(alive & ends_here, acc, target)
+        goes_on = alive & goes_on_here
+        target = torch.where(
+            goes_on & last, acc + scale * discount * ahead(value, m + 1), target
+        )
+        cut = alive & ~ends_here & ~goes_on_here  # the window ends at j (m > 0)
+        target = torch.where(cut, acc - scale * reward + scale * ahead(value, m), target)
+        alive = goes_on & ~last
+        scale = scale * discount
     return target
 
 
