@@ -120,9 +120,7 @@ def nstep_targets(
         acc = acc + torch.where(alive, scale * reward, zero)
         target = torch.where(alive & ends_here, acc, target)
         goes_on = alive & goes_on_here
-        target = torch.where(
-            goes_on & last, acc + scale * discount * ahead(value, m + 1), target
-        )
+        target = torch.where(goes_on & last, acc + scale * discount * ahead(value, m + 1), target)
         cut = alive & ~ends_here & ~goes_on_here  # the window ends at j (m > 0)
         target = torch.where(cut, acc - scale * reward + scale * ahead(value, m), target)
         alive = goes_on & ~last
