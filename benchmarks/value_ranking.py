@@ -12,7 +12,8 @@ that step is executed from the same simulator state and history, and each branch
 then played to the episode's end with the run's own policy at the same target
 (N = 1: no double check). Per branching state it reports the Spearman correlation
 between the candidates' q and their realised return from t (rewards from t on,
-discounted by the run's γ as its q and return tokens are), and
+discounted by the run's γ as its q and return tokens are; with γ < 1 a branch stops
+once γ^k < ``--tail``), and
 how much the realised returns of the candidates differ at all.
 """
 
@@ -52,6 +53,13 @@ def main() -> None:
     parser.add_argument("--target", type=float, default=None)
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--bf16", action=argparse.BooleanOptionalAction, default=False)
+    parser.add_argument("--candidate-history", choices=["current", "shifted"], default="current")
+    parser.add_argument(
+        "--tail",
+        type=float,
+        default=1e-3,
+        help="with γ < 1, stop a branch once γ^k falls below this (its rest is negligible)",
+    )
     parser.add_argument("--out", default="docs/results/value_ranking.json")
     args = parser.parse_args()
     started = time.perf_counter()
@@ -62,7 +70,10 @@ def main() -> None:
     target = args.target if args.target is not None else norm.dataset_return_max
     n = args.num_candidates
     check = DoubleCheckConfig(
-        num_candidates=n, return_window_fraction=args.window_fraction, bf16=args.bf16
+        num_candidates=n,
+        return_window_fraction=args.window_fraction,
+        bf16=args.bf16,
+        candidate_history=args.candidate_history,
     )
     single = DoubleCheckConfig(num_candidates=1, values=False)  # the follow-up policy
     main_env = make_env(agent.task)
@@ -100,7 +111,7 @@ def main() -> None:
             weight = 1.0  # γ^(k) of the k-th step after t (the run's γ, as q's target)
             for _ in range(t + 1, horizon):
                 follow.observe(rewards)
-                if not alive.any():
+                if not alive.any() or weight < args.tail:
                     break
                 next_actions = follow.act(branch_obs)
                 rewards = np.zeros(n)
@@ -145,6 +156,8 @@ def main() -> None:
         "config": agent.config.to_dict(),
         "num_candidates": n,
         "window_fraction": args.window_fraction,
+        "candidate_history": args.candidate_history,
+        "tail": args.tail,
         "target": target,
         "seed": args.seed,
         "mean_spearman_q_realised": float(np.mean(rhos)) if rhos else float("nan"),
