@@ -50,6 +50,24 @@ def test_selection_rule(agent: Agent, mode: str) -> None:
     np.testing.assert_allclose(policy.last_q, q[np.arange(3), expected])
 
 
+def test_random_mode_ignores_q_and_picks_every_candidate(agent: Agent) -> None:
+    """The control: the same candidates, chosen uniformly, whatever q says."""
+    policy = agent.batched_policy(
+        np.full(4, 5.0), DoubleCheckConfig(num_candidates=4, mode="random", return_window=2.0)
+    )
+    env = make_env(agent.task)
+    obs = np.stack([env.reset(seed=i)[0] for i in range(4)])
+    chosen = []
+    for _ in range(20):
+        actions = policy.act(obs)
+        picked = policy.last_candidates["chosen"]
+        all_actions = policy.last_candidates["actions"]
+        np.testing.assert_array_equal(actions, all_actions[np.arange(4), picked])
+        chosen.append(picked)
+    counts = np.bincount(np.concatenate(chosen), minlength=4)
+    assert (counts > 0).all(), counts  # 80 draws from 4: each index appears
+
+
 def test_target_update_and_sliding_window(agent: Agent) -> None:
     gamma = agent.config.discount
     policy = agent.policy(target_return=10.0, num_candidates=4)

@@ -306,7 +306,10 @@ def eval_command(
     seed: Annotated[int, typer.Option(help="Episode i is seeded seed + i.")] = 0,
     num_candidates: Annotated[int, typer.Option(help="N of the double check (1: off).")] = 300,
     mode: Annotated[
-        str, typer.Option(help="alignment (argmin |q − R|) or max (argmax q).")
+        str,
+        typer.Option(
+            help="alignment (argmin |q − R|), max (argmax q) or random (uniform: the control)."
+        ),
     ] = "alignment",
     return_window: Annotated[
         float | None, typer.Option(help="δ; default 5% of the data's max return.")
@@ -323,8 +326,8 @@ def eval_command(
     from doctor_rl.double_check import DoubleCheckConfig
     from doctor_rl.evaluate import evaluate
 
-    if mode not in ("alignment", "max"):
-        raise ValueError(f"--mode must be alignment or max, got {mode}")
+    if mode not in ("alignment", "max", "random"):
+        raise ValueError(f"--mode must be alignment, max or random, got {mode}")
     agent = load(run)
     target = agent.resolve_target(target_return, target_score)
     check = DoubleCheckConfig(num_candidates=num_candidates, mode=mode, return_window=return_window)  # type: ignore[arg-type]
@@ -416,7 +419,10 @@ def experiment_alignment(
             "--mc-floor/--no-mc-floor", help="Lower-bound Doctor's TD target by the return-to-go."
         ),
     ] = None,
-    mode: Annotated[str, typer.Option(help="Doctor's selection: alignment | max.")] = "alignment",
+    mode: Annotated[
+        str,
+        typer.Option(help="Doctor's selection: alignment | max | random (uniform, ignores q)."),
+    ] = "alignment",
     candidate_history: Annotated[
         str,
         typer.Option(
@@ -482,8 +488,8 @@ def experiment_alignment(
         overrides["td_steps"] = td_steps
     if threads is not None:
         overrides["threads"] = threads
-    if mode not in ("alignment", "max"):
-        raise ValueError(f"--mode must be alignment or max, got {mode!r}")
+    if mode not in ("alignment", "max", "random"):
+        raise ValueError(f"--mode must be alignment, max or random, got {mode!r}")
     if candidate_history not in ("current", "shifted"):
         raise ValueError(
             f"--candidate-history must be current or shifted, got {candidate_history!r}"

@@ -33,7 +33,8 @@ class DoubleCheckConfig:
     return_window: float | None = None  # δ in return units; None: fraction × dataset max
     return_window_fraction: float = 0.05  # paper: δ = 5% of the dataset's max return
     mode: SelectionMode = "alignment"  # argmin |q − R| (paper), argmax q (released code), or
-    # boltzmann: draw i ∝ exp(β q_i / return scale) (Eq. 9, the online explorer)
+    # boltzmann: draw i ∝ exp(β q_i / return scale) (Eq. 9, the online explorer), or
+    # random: draw i uniformly, ignoring q (the control: what the candidates alone do)
     beta: float = 100.0  # β of the Boltzmann selection, on the normalised value scale (paper)
     values: bool = True  # compute q (False: MTM, which has no value head; needs N = 1)
     # what a candidate's return changes in its window: "current" (only the current
@@ -270,6 +271,8 @@ class BatchedDoctorPolicy(ReturnConditionedHistory):
             chosen = np.abs(q - target[:, None]).argmin(axis=1)
         elif self.config.mode == "boltzmann":
             chosen = boltzmann_choice(q / self.norm.return_scale, self.config.beta, self.rng)
+        elif self.config.mode == "random":
+            chosen = self.rng.integers(n, size=e)
         else:
             chosen = q.argmax(axis=1)
         all_actions = candidate_actions.view(e, n, -1).cpu().numpy()
