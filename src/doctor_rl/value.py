@@ -103,8 +103,8 @@ def nstep_targets(
     index = torch.arange(context, device=rewards.device)
 
     def ahead(x: Tensor, m: int) -> Tensor:
-        """``x`` at position t + m for every t (the last position where that is past
-        the window; those entries are never used: the chain stops at the window's end)."""
+        """``x`` at position t + m for every t, clamped to the window's last position
+        where t + m is past it (never read: a chain stops at the window's end)."""
         return x[:, torch.clamp(index + m, max=context - 1)]
 
     target = torch.zeros_like(rewards)
