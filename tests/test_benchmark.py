@@ -132,6 +132,40 @@ def test_report_sums_and_marks_local_data(tmp_path: Path) -> None:
     assert "comparable inside doctor-rl only" in text
 
 
+def test_report_reads_a_reused_runs_training_time_from_its_summary(tmp_path: Path) -> None:
+    """A cell whose invocation only reused a trained run records 0 s of training; the
+    table takes the run's own time from its train_summary.json, or says it is unknown."""
+
+    def cell(method: str, run: Path, train_wall: float) -> dict[str, object]:
+        score = {"normalized_mean": 1.0, "step": 1}
+        return {
+            "cell": {"task": "a", "method": method, "seed": 0},
+            "run": str(run),
+            "last": score,
+            "best": score,
+            "train_wall_s": train_wall,
+            "eval_wall_s": 2.0,
+            "dataset": {"content_hash": "ab" * 32, "label": "x"},
+            "code_version": "abc",
+            "machine": {},
+        }
+
+    (tmp_path / "cells").mkdir()
+    ours = tmp_path / "runs" / "ours"
+    ours.mkdir(parents=True)
+    (ours / "train_summary.json").write_text(json.dumps({"steps": 5, "wall_s": 123.4}))
+    (tmp_path / "cells" / "1.json").write_text(json.dumps(cell("doctor", ours, 0.0)))
+    (tmp_path / "cells" / "2.json").write_text(json.dumps(cell("iql", tmp_path / "gone", 0.0)))
+    (tmp_path / "cells" / "3.json").write_text(json.dumps(cell("dt", tmp_path / "gone", 50.0)))
+    summary = report(tmp_path)
+    table = summary["table"]["a"]
+    assert table["doctor"]["train_wall_s"] == 123.4
+    assert table["iql"]["train_wall_s"] is None
+    assert table["dt"]["train_wall_s"] == 50.0
+    text = format_table(summary)
+    assert "| a | doctor | 123 | 2 |" in text and "| a | iql | – | 2 |" in text
+
+
 def test_ray_executor_runs_two_cells(maze_data: Path, tmp_path: Path) -> None:
     ray = pytest.importorskip("ray", reason="Ray is not installed (pip install doctor-rl[ray])")
     try:

@@ -278,9 +278,27 @@ def run_benchmark(
     return report(out)
 
 
+def _train_wall(cell: dict[str, Any]) -> float | None:
+    """A cell's training wall time. A cell whose invocation only reused a trained run
+    (train_wall_s ≈ 0) takes it from the run's ``train_summary.json`` — that run's last
+    training segment, a lower bound if the training itself was resumed; None (d3rlpy
+    runs have no summary) when neither is known."""
+    if cell["train_wall_s"] >= 1.0:
+        return float(cell["train_wall_s"])
+    summary = Path(cell["run"]) / "train_summary.json"
+    if summary.exists():
+        wall = json.loads(summary.read_text()).get("wall_s")
+        return float(wall) if wall is not None else None
+    return None
+
+
 def _mean_std(values: Sequence[float]) -> tuple[float, float]:
     array = np.asarray(values, dtype=np.float64)
     return float(array.mean()), float(array.std())
+
+
+def _seconds(value: float | None) -> str:
+    return "–" if value is None else f"{value:.0f}"
 
 
 def report(out: Path) -> dict[str, Any]:
@@ -303,7 +321,8 @@ def report(out: Path) -> dict[str, Any]:
             for which in ("last", "best"):
                 mean, std = _mean_std([c[which]["normalized_mean"] for c in mine])
                 entry[which] = {"mean": round(mean, 2), "std": round(std, 2)}
-            entry["train_wall_s"] = round(float(np.mean([c["train_wall_s"] for c in mine])), 1)
+            walls = [w for w in map(_train_wall, mine) if w is not None]
+            entry["train_wall_s"] = round(float(np.mean(walls)), 1) if walls else None
             entry["eval_wall_s"] = round(float(np.mean([c["eval_wall_s"] for c in mine])), 1)
             entry["dataset_hash"] = mine[0]["dataset"]["content_hash"]
             entry["label"] = mine[0]["dataset"].get("label")
@@ -354,14 +373,20 @@ def format_table(summary: dict[str, Any]) -> str:
             + " |"
         )
         lines.append("")
-    lines += ["(n) = seeds. Wall time per cell, mean (train + evaluation of every checkpoint):", ""]
+    lines += [
+        "(n) = seeds. Wall time per cell, mean (train + evaluation of every checkpoint; "
+        "where a later invocation reused a trained run, its training time is read from "
+        "the run's `train_summary.json` — its last training segment; – where unknown):",
+        "",
+    ]
     lines += ["| task | method | train s | eval s | dataset hash |", "|---|---|---|---|---|"]
     local = False
     for task in tasks:
         for method, entry in table[task].items():
             local = local or entry.get("label") == LOCAL_LABEL
             lines.append(
-                f"| {task} | {method} | {entry['train_wall_s']:.0f} | {entry['eval_wall_s']:.0f} "
+                f"| {task} | {method} | {_seconds(entry['train_wall_s'])} "
+                f"| {entry['eval_wall_s']:.0f} "
                 f"| `{str(entry['dataset_hash'])[:12]}` |"
             )
     lines.append("")
