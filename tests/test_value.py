@@ -87,16 +87,25 @@ def test_td_loss_with_one_step_matches_eq5_and_more_steps_carry_rewards_further(
     torch.testing.assert_close(three["td"], torch.tensor(0.5 * (64 + 49 + 36) / 3))
 
 
+def _random_windows(
+    seed: int, batch: int, context: int, value_scale: float, termination_rate: float
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
+    """Random rewards and values on windows of random valid length with random
+    terminations: (rewards, value, bootstrap, terminal)."""
+    generator = torch.Generator().manual_seed(seed)
+    rewards = torch.randn(batch, context, generator=generator)
+    value = value_scale * torch.randn(batch, context, generator=generator)
+    lengths = torch.randint(1, context + 1, (batch,), generator=generator)
+    mask = torch.arange(context)[None] < lengths[:, None]
+    terminations = (torch.rand(batch, context, generator=generator) < termination_rate) & mask
+    bootstrap, terminal = td_pairs(mask, terminations)
+    return rewards, value, bootstrap, terminal
+
+
 def test_one_step_targets_equal_eq5_on_random_windows() -> None:
     """n = 1 is exactly ``r_t + γ q̄_{t+1}`` (and ``r_t`` at terminals), bit for bit, on
     random windows with padding and terminations."""
-    generator = torch.Generator().manual_seed(0)
-    rewards = torch.randn(64, 10, generator=generator)
-    value = 100 * torch.randn(64, 10, generator=generator)
-    lengths = torch.randint(1, 11, (64,), generator=generator)
-    mask = torch.arange(10)[None] < lengths[:, None]
-    terminations = (torch.rand(64, 10, generator=generator) < 0.1) & mask
-    bootstrap, terminal = td_pairs(mask, terminations)
+    rewards, value, bootstrap, terminal = _random_windows(0, 64, 10, 100.0, 0.1)
     successor = torch.zeros_like(rewards)
     successor[:, :-1] = value[:, 1:]
     eq5 = rewards + 0.99 * successor * bootstrap
@@ -132,13 +141,7 @@ def _nstep_reference(rewards, value, bootstrap, terminal, discount, steps):
 
 
 def test_nstep_targets_match_a_per_position_reference_on_random_windows() -> None:
-    generator = torch.Generator().manual_seed(1)
-    rewards = torch.randn(16, 6, generator=generator)
-    value = 10 * torch.randn(16, 6, generator=generator)
-    lengths = torch.randint(1, 7, (16,), generator=generator)
-    mask = torch.arange(6)[None] < lengths[:, None]
-    terminations = (torch.rand(16, 6, generator=generator) < 0.15) & mask
-    bootstrap, terminal = td_pairs(mask, terminations)
+    rewards, value, bootstrap, terminal = _random_windows(1, 16, 6, 10.0, 0.15)
     used = bootstrap | terminal
     for steps in (1, 2, 3, 6, 9):
         fast = nstep_targets(rewards, value, bootstrap, terminal, 0.9, steps)
