@@ -29,6 +29,9 @@ app.add_typer(baselines_app, name="baselines")
 F = TypeVar("F", bound=Callable[..., Any])
 
 EXIT_BAD_INPUT = 2
+# The double check's selection rules an evaluation may ask for (boltzmann is the
+# online explorer's, set by `finetune --explore`).
+EVAL_MODES = ("alignment", "max", "random")
 
 
 def _clean_errors(func: F) -> F:
@@ -326,8 +329,8 @@ def eval_command(
     from doctor_rl.double_check import DoubleCheckConfig
     from doctor_rl.evaluate import evaluate
 
-    if mode not in ("alignment", "max", "random"):
-        raise ValueError(f"--mode must be alignment, max or random, got {mode}")
+    if mode not in EVAL_MODES:
+        raise ValueError(f"--mode must be one of {', '.join(EVAL_MODES)}, got {mode!r}")
     agent = load(run)
     target = agent.resolve_target(target_return, target_score)
     check = DoubleCheckConfig(num_candidates=num_candidates, mode=mode, return_window=return_window)  # type: ignore[arg-type]
@@ -488,8 +491,8 @@ def experiment_alignment(
         overrides["td_steps"] = td_steps
     if threads is not None:
         overrides["threads"] = threads
-    if mode not in ("alignment", "max", "random"):
-        raise ValueError(f"--mode must be alignment, max or random, got {mode!r}")
+    if mode not in EVAL_MODES:
+        raise ValueError(f"--mode must be one of {', '.join(EVAL_MODES)}, got {mode!r}")
     if candidate_history not in ("current", "shifted"):
         raise ValueError(
             f"--candidate-history must be current or shifted, got {candidate_history!r}"
