@@ -10,7 +10,9 @@ from typing import Any
 
 
 def write_text_atomic(path: Path, text: str) -> None:
-    tmp = path.with_name(f".{path.name}.tmp")
+    # The temporary name carries the process id: two processes writing the same target
+    # (two sweeps into one folder) must not rename each other's half-written file away.
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
     tmp.write_text(text)
     os.replace(tmp, path)
 
