@@ -1,9 +1,10 @@
 """Atomic writes."""
 
 import json
+import multiprocessing
 from pathlib import Path
 
-from doctor_rl.files import write_json
+from doctor_rl.files import update_json, write_json
 
 
 def test_write_json_leaves_no_temporary_file_and_spares_another_writers(tmp_path: Path) -> None:
@@ -16,3 +17,25 @@ def test_write_json_leaves_no_temporary_file_and_spares_another_writers(tmp_path
     assert json.loads(target.read_text()) == {"a": 1}
     assert other.read_text() == "half"
     assert sorted(p.name for p in tmp_path.iterdir()) == [".commands.json.tmp", "commands.json"]
+
+
+def _append_many(path: Path, worker: int, count: int) -> None:
+    for i in range(count):
+        item = [worker, i]
+        update_json(path, lambda payload, item=item: payload.setdefault("items", []).append(item))
+
+
+def test_update_json_from_two_processes_keeps_every_edit(tmp_path: Path) -> None:
+    """Two processes appending to one JSON file (two sweeps' commands.json) lose none of
+    each other's entries; an unlocked read-modify-write loses some."""
+    target = tmp_path / "commands.json"
+    context = multiprocessing.get_context("fork")
+    workers = [context.Process(target=_append_many, args=(target, w, 60)) for w in range(2)]
+    for worker in workers:
+        worker.start()
+    for worker in workers:
+        worker.join(timeout=60)
+        assert worker.exitcode == 0
+    items = json.loads(target.read_text())["items"]
+    assert sorted(map(tuple, items)) == [(w, i) for w in range(2) for i in range(60)]
+    assert [p.name for p in tmp_path.iterdir() if p.name.endswith(".tmp")] == []

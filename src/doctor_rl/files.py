@@ -3,8 +3,11 @@ sees a half-written file."""
 
 from __future__ import annotations
 
+import fcntl
 import json
 import os
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
 
@@ -19,3 +22,27 @@ def write_text_atomic(path: Path, text: str) -> None:
 
 def write_json(path: Path, payload: dict[str, Any]) -> None:
     write_text_atomic(path, json.dumps(payload, indent=2) + "\n")
+
+
+@contextmanager
+def locked(path: Path) -> Iterator[None]:
+    """Hold an exclusive lock on ``path`` (through ``.NAME.lock`` beside it) for the
+    duration of the block; other processes calling ``locked`` on it wait."""
+    lock = path.with_name(f".{path.name}.lock")
+    with lock.open("a") as handle:
+        fcntl.flock(handle, fcntl.LOCK_EX)
+        try:
+            yield
+        finally:
+            fcntl.flock(handle, fcntl.LOCK_UN)
+
+
+def update_json(path: Path, change: Callable[[dict[str, Any]], None]) -> dict[str, Any]:
+    """Read ``path`` (``{}`` if absent), let ``change`` edit it in place, write it back —
+    all under ``locked(path)``, so two processes updating one file do not lose each
+    other's edits (a plain read-modify-write did: two sweeps into one folder)."""
+    with locked(path):
+        payload: dict[str, Any] = json.loads(path.read_text()) if path.exists() else {}
+        change(payload)
+        write_json(path, payload)
+    return payload

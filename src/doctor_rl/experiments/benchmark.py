@@ -29,7 +29,7 @@ from typing import Any, Literal
 
 import numpy as np
 
-from doctor_rl.files import write_json, write_text_atomic
+from doctor_rl.files import update_json, write_json, write_text_atomic
 from doctor_rl.provenance import code_version, package_versions
 from doctor_rl.tasks import LOCAL_LABEL, TASKS
 
@@ -267,14 +267,21 @@ def run_benchmark(
     started = time.perf_counter()
     # The command is recorded when it starts (wall_s None until it finishes), so a
     # sweep that is stopped on the way still says what ran.
+    # Another sweep may write the same folder's commands.json: each update rereads it
+    # under a lock, and this sweep's entry is found again by its id.
     runs = out / "commands.json"
-    history = json.loads(runs.read_text())["commands"] if runs.exists() else []
-    entry: dict[str, Any] = {"command": command, "wall_s": None, "cells": len(cells)}
-    history.append(entry)
-    write_json(runs, {"commands": history})
+    entry_id = f"{os.getpid()}-{time.time_ns()}"
+    entry = {"id": entry_id, "command": command, "wall_s": None, "cells": len(cells)}
+    update_json(runs, lambda payload: payload.setdefault("commands", []).append(entry))
     run_cells(cells, out, executor, address, progress)
-    entry["wall_s"] = round(time.perf_counter() - started, 1)
-    write_json(runs, {"commands": history})
+    wall = round(time.perf_counter() - started, 1)
+
+    def finish(payload: dict[str, Any]) -> None:
+        for recorded in payload.setdefault("commands", []):
+            if recorded.get("id") == entry_id:
+                recorded["wall_s"] = wall
+
+    update_json(runs, finish)
     return report(out)
 
 
