@@ -105,6 +105,7 @@ def test_report_sums_and_marks_local_data(tmp_path: Path) -> None:
         score = {"normalized_mean": last, "step": 2}
         return {
             "cell": {"task": task, "method": method, "seed": seed},
+            "checkpoints": [{"normalized_mean": best, "step": 1}, score],
             "last": score,
             "best": {"normalized_mean": best, "step": 1},
             "train_wall_s": 10.0,
@@ -130,6 +131,13 @@ def test_report_sums_and_marks_local_data(tmp_path: Path) -> None:
     assert "| **Sum** | 36.0 |" in text  # best: 30 + 6
     assert "| b | 5.0 (1) |" in text  # one seed: no spread to show
     assert "comparable inside doctor-rl only" in text
+    # The learning curve: per checkpoint step, mean and std over the seeds.
+    assert summary["table"]["a"]["doctor"]["curve"] == {
+        "steps": [1, 2],
+        "mean": [30.0, 20.0],
+        "std": [10.0, 10.0],
+    }
+    assert (tmp_path / "benchmark_curves.png").stat().st_size > 0
 
 
 def test_report_reads_a_reused_runs_training_time_from_its_summary(tmp_path: Path) -> None:
@@ -141,6 +149,7 @@ def test_report_reads_a_reused_runs_training_time_from_its_summary(tmp_path: Pat
         return {
             "cell": {"task": "a", "method": method, "seed": 0},
             "run": str(run),
+            "checkpoints": [score],
             "last": score,
             "best": score,
             "train_wall_s": train_wall,

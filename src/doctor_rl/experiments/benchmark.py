@@ -329,6 +329,7 @@ def report(out: Path) -> dict[str, Any]:
                 mean, std = _mean_std([c[which]["normalized_mean"] for c in mine])
                 entry[which] = {"mean": round(mean, 2), "std": round(std, 2)}
             walls = [w for w in map(_train_wall, mine) if w is not None]
+            entry["curve"] = _curve(mine)
             entry["train_wall_s"] = round(float(np.mean(walls)), 1) if walls else None
             entry["eval_wall_s"] = round(float(np.mean([c["eval_wall_s"] for c in mine])), 1)
             entry["dataset_hash"] = mine[0]["dataset"]["content_hash"]
@@ -346,7 +347,61 @@ def report(out: Path) -> dict[str, Any]:
     }
     write_json(out / "benchmark.json", summary)
     write_text_atomic(out / "benchmark.md", format_table(summary))
+    plot_curves(summary, out / "benchmark_curves.png")
     return summary
+
+
+def _curve(cells: Sequence[dict[str, Any]]) -> dict[str, list[float]]:
+    """Normalised score against training step, mean and std over the cells' seeds, at
+    the checkpoint steps every seed evaluated."""
+    by_seed = [{c["step"]: c["normalized_mean"] for c in cell["checkpoints"]} for cell in cells]
+    steps = sorted(set.intersection(*(set(scores) for scores in by_seed)))
+    means, stds = zip(*(_mean_std([s[step] for s in by_seed]) for step in steps), strict=True)
+    return {
+        "steps": steps,
+        "mean": [round(v, 2) for v in means],
+        "std": [round(v, 2) for v in stds],
+    }
+
+
+def plot_curves(summary: dict[str, Any], path: Path) -> None:
+    """One panel per task: each method's normalised score at every checkpoint (mean ±
+    std over seeds), with each task's dataset hash and the code version on the figure."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    tasks, table = summary["tasks"], summary["table"]
+    columns = min(3, len(tasks))
+    rows = -(-len(tasks) // columns)
+    fig, axes = plt.subplots(rows, columns, figsize=(4.6 * columns, 3.6 * rows), squeeze=False)
+    for ax, task in zip(axes.flat, tasks, strict=False):
+        hashes = set()
+        for method, entry in table[task].items():
+            curve = entry["curve"]
+            steps, mean, std = (np.asarray(curve[k], dtype=float) for k in ("steps", "mean", "std"))
+            ax.plot(steps, mean, "o-", ms=3, label=f"{method} ({len(entry['seeds'])})")
+            ax.fill_between(steps, mean - std, mean + std, alpha=0.15)
+            hashes.add(str(entry["dataset_hash"])[:12])
+        ax.set_title(f"{task} · data {', '.join(sorted(hashes))}", fontsize=9)
+        ax.set_xlabel("training step")
+        ax.set_ylabel("normalised score")
+        ax.legend(fontsize=7)
+    for ax in list(axes.flat)[len(tasks) :]:
+        ax.set_visible(False)
+    fig.text(
+        0.01,
+        0.005,
+        f"mean ± std over seeds (n); code {', '.join(summary['code_versions'])}",
+        fontsize=6,
+        color="grey",
+    )
+    fig.tight_layout(rect=(0, 0.02, 1, 1))
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp.png")
+    fig.savefig(tmp, dpi=110)
+    plt.close(fig)
+    os.replace(tmp, path)
 
 
 def format_table(summary: dict[str, Any]) -> str:
