@@ -10,7 +10,14 @@ from typer.testing import CliRunner
 
 from doctor_rl.cli import app
 from doctor_rl.config import preset
-from doctor_rl.experiments.benchmark import Cell, format_table, report, run_cell, run_cells
+from doctor_rl.experiments.benchmark import (
+    Cell,
+    cell_state,
+    format_table,
+    report,
+    run_cell,
+    run_cells,
+)
 from doctor_rl.train import Trainer
 
 FAST = ["--preset", "tiny", "--seeds", "1", "--episodes", "2", "--num-candidates", "2", "--quiet"]
@@ -56,6 +63,15 @@ def test_two_cell_benchmark_and_report(maze_data: Path, tmp_path: Path) -> None:
     assert empty.exit_code == 2 and "no cell results" in empty.output
     unknown = runner.invoke(app, ["benchmark", "--methods", "ppo", "--out", str(out), *FAST])
     assert unknown.exit_code == 2 and "unknown method" in unknown.output
+    # --dry-run says where each cell stands, from the files alone, and runs nothing.
+    plan = runner.invoke(
+        app, ["benchmark", "--methods", "doctor,mtm,dt", "--out", str(out), *FAST, "--dry-run"]
+    )
+    assert plan.exit_code == 0, plan.output
+    assert "[1/3] maze2d-umaze__doctor__s0: done" in plan.output
+    assert "[2/3] maze2d-umaze__mtm__s0: to do" in plan.output
+    assert "2 of 3 cells done, 1 to run" in plan.output
+    assert not (out / "runs" / "maze2d-umaze__mtm__s0").exists()
 
 
 def test_a_cell_killed_mid_run_is_resumed(maze_data: Path, tmp_path: Path) -> None:
@@ -86,8 +102,10 @@ def test_a_cell_evaluated_under_another_double_check_is_evaluated_again(
     evals = out / "runs" / cell.name / "eval"
     for cache in evals.glob("*.json"):
         cache.unlink()
+    assert cell_state(cell, out) == "started: 2 checkpoints (last step 6), 0 evaluated"
     again = run_cell(cell, out)
     assert again["double_check"] == result["double_check"]
+    assert cell_state(cell, out) == "done"
     assert again["resumed_from_step"] == 6  # the final checkpoint: nothing trained again
     metrics = (out / "runs" / cell.name / "metrics.csv").read_text().splitlines()
     assert [int(line.split(",")[0]) for line in metrics[1:]] == [1, 2, 3, 4, 5, 6]

@@ -686,11 +686,14 @@ def benchmark_command(
     threads: ThreadsOpt = None,
     device: Annotated[str | None, typer.Option(help="torch device of the cells.")] = None,
     quiet: Annotated[bool, typer.Option("--quiet")] = False,
+    dry_run: Annotated[
+        bool, typer.Option("--dry-run", help="List the cells and where each stands; run none.")
+    ] = False,
 ) -> None:
     """Train and evaluate every (task, method, seed) cell; write cells/*.json and the table."""
     from pathlib import Path
 
-    from doctor_rl.experiments.benchmark import format_table, run_benchmark
+    from doctor_rl.experiments.benchmark import cell_state, format_table, plan_cells, run_benchmark
 
     overrides: dict[str, Any] = {}
     for key, value in (("steps", steps), ("threads", threads), ("device", device)):
@@ -698,6 +701,22 @@ def benchmark_command(
             overrides[key] = value
     if executor not in ("local", "ray"):
         raise ValueError(f"--executor must be local or ray, got {executor!r}")
+    if dry_run:
+        cells = plan_cells(
+            [t.strip() for t in tasks.split(",") if t.strip()],
+            [m.strip() for m in methods.split(",") if m.strip()],
+            list(range(seeds)),
+            preset=preset_name,
+            episodes=episodes,
+            num_candidates=num_candidates,
+            overrides=overrides,
+        )
+        states = [cell_state(cell, Path(out)) for cell in cells]
+        for index, (cell, state) in enumerate(zip(cells, states, strict=True)):
+            typer.echo(f"[{index + 1}/{len(cells)}] {cell.name}: {state}")
+        done = states.count("done")
+        typer.echo(f"{done} of {len(cells)} cells done, {len(cells) - done} to run")
+        return
     summary = run_benchmark(
         [t.strip() for t in tasks.split(",") if t.strip()],
         [m.strip() for m in methods.split(",") if m.strip()],

@@ -122,24 +122,70 @@ def _train_d3rlpy(cell: Cell, run_dir: Path) -> tuple[Any, None, list[Path]]:
     return config, None, checkpoints(run_dir)
 
 
+def _double_check(cell: Cell) -> Any:
+    from doctor_rl.double_check import DoubleCheckConfig
+
+    return DoubleCheckConfig(num_candidates=cell.num_candidates, mode="alignment")
+
+
+def _finished(cell: Cell, out: Path) -> dict[str, Any] | None:
+    """The cell's result if it is finished and still valid, else None. A Doctor / MTM
+    cell evaluated under another double-check config (e.g. the bf16 one of older
+    versions) is not: it is evaluated again, its training reused."""
+    path = out / "cells" / f"{cell.name}.json"
+    if not path.exists():
+        return None
+    finished: dict[str, Any] = json.loads(path.read_text())
+    ours = cell.method in ("doctor", "mtm")
+    if ours and finished.get("double_check") != _double_check(cell).to_dict():
+        return None
+    return finished
+
+
+def cell_state(cell: Cell, out: Path) -> str:
+    """Where a cell stands in ``out``, from its files alone: ``done`` (its result exists
+    and is valid), ``started: …`` (checkpoints saved and evaluated so far) or ``to do``."""
+    if _finished(cell, out) is not None:
+        return "done"
+    run_dir = out / "runs" / cell.name
+    saved = sorted(p.name for p in (run_dir / "checkpoints").glob("step_*"))
+    evaluated = len(list((run_dir / "eval").glob("bench_*.json")))
+    if not saved and not evaluated:
+        return "to do"
+    last = int(saved[-1].split("_")[1].split(".")[0]) if saved else 0
+    return f"started: {len(saved)} checkpoints (last step {last}), {evaluated} evaluated"
+
+
+def plan_cells(
+    tasks: Sequence[str], methods: Sequence[str], seeds: Sequence[int], **cell_fields: Any
+) -> list[Cell]:
+    """The cells of a sweep in the order they run. Seed-major: a sweep stopped early
+    leaves whole seeds (every task and method)."""
+    for method in methods:
+        if method not in BENCHMARK_METHODS:
+            raise ValueError(f"unknown method '{method}' ({', '.join(BENCHMARK_METHODS)})")
+    return [
+        Cell(task, method, seed, **cell_fields)
+        for seed in seeds
+        for task in tasks
+        for method in methods
+    ]
+
+
 def run_cell(cell: Cell, out: Path, progress: bool = False) -> dict[str, Any]:
     """Train (or resume) and evaluate one cell; returns (and writes) its result."""
     from doctor_rl.agent import load
     from doctor_rl.baselines.d3rlpy_adapter import D3RLPY_METHODS, D3rlpyAgent
-    from doctor_rl.double_check import DoubleCheckConfig
     from doctor_rl.evaluate import EvaluatedAgent, evaluate
 
     if cell.method not in BENCHMARK_METHODS:
         raise ValueError(f"unknown method '{cell.method}' ({', '.join(BENCHMARK_METHODS)})")
     ours_evaluated = cell.method in ("doctor", "mtm")  # evaluated by our double check
-    check = DoubleCheckConfig(num_candidates=cell.num_candidates, mode="alignment")
+    check = _double_check(cell)
     path = out / "cells" / f"{cell.name}.json"
-    if path.exists():
-        finished: dict[str, Any] = json.loads(path.read_text())
-        # A Doctor / MTM cell evaluated under another double-check config (e.g. the
-        # bf16 one of older versions) is evaluated again; its training is reused.
-        if not ours_evaluated or finished.get("double_check") == check.to_dict():
-            return finished
+    finished = _finished(cell, out)
+    if finished is not None:
+        return finished
     run_dir = out / "runs" / cell.name
     started = time.perf_counter()
     external = cell.method in D3RLPY_METHODS
@@ -251,18 +297,17 @@ def run_benchmark(
     command: str = "",
     **overrides: Any,
 ) -> dict[str, Any]:
-    for method in methods:
-        if method not in BENCHMARK_METHODS:
-            raise ValueError(f"unknown method '{method}' ({', '.join(BENCHMARK_METHODS)})")
     if executor == "ray" and "threads" not in overrides:
         overrides["threads"] = 1  # one CPU per Ray task
-    # Seed-major: a sweep stopped early leaves whole seeds (every task and method).
-    cells = [
-        Cell(task, method, seed, preset_name, episodes, num_candidates, dict(overrides))
-        for seed in seeds
-        for task in tasks
-        for method in methods
-    ]
+    cells = plan_cells(
+        tasks,
+        methods,
+        seeds,
+        preset=preset_name,
+        episodes=episodes,
+        num_candidates=num_candidates,
+        overrides=dict(overrides),
+    )
     out.mkdir(parents=True, exist_ok=True)
     started = time.perf_counter()
     # The command is recorded when it starts (wall_s None until it finishes), so a
