@@ -25,13 +25,16 @@ import time
 from collections.abc import Sequence
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
-from typing import Any, Literal
+from typing import TYPE_CHECKING, Any, Literal
 
 import numpy as np
 
 from doctor_rl.files import update_json, write_json, write_text_atomic
 from doctor_rl.provenance import code_version, package_versions
 from doctor_rl.tasks import LOCAL_LABEL, TASKS
+
+if TYPE_CHECKING:
+    from doctor_rl.double_check import DoubleCheckConfig
 
 BENCHMARK_METHODS = ("doctor", "mtm", "dt", "iql", "cql", "td3bc", "bc")
 Executor = Literal["local", "ray"]
@@ -122,7 +125,7 @@ def _train_d3rlpy(cell: Cell, run_dir: Path) -> tuple[Any, None, list[Path]]:
     return config, None, checkpoints(run_dir)
 
 
-def _double_check(cell: Cell) -> Any:
+def _double_check(cell: Cell) -> DoubleCheckConfig:
     from doctor_rl.double_check import DoubleCheckConfig
 
     return DoubleCheckConfig(num_candidates=cell.num_candidates, mode="alignment")
