@@ -158,6 +158,39 @@ def test_report_sums_and_marks_local_data(tmp_path: Path) -> None:
     assert (tmp_path / "benchmark_curves.png").stat().st_size > 0
 
 
+def test_report_sums_each_family_apart_in_the_papers_order(tmp_path: Path) -> None:
+    """As the paper's tables: Gym locomotion first, then Maze2D, each with its own Sum."""
+    (tmp_path / "cells").mkdir()
+    for i, (task, score) in enumerate(
+        [("maze2d-umaze", 10.0), ("hopper-medium", 40.0), ("walker2d-medium", 2.0)]
+    ):
+        point = {"normalized_mean": score, "step": 1}
+        cell = {
+            "cell": {"task": task, "method": "doctor", "seed": 0},
+            "checkpoints": [point],
+            "last": point,
+            "best": point,
+            "train_wall_s": 1.0,
+            "eval_wall_s": 1.0,
+            "dataset": {"content_hash": "ab" * 32},
+            "code_version": "abc",
+            "machine": {},
+        }
+        (tmp_path / "cells" / f"{i}.json").write_text(json.dumps(cell))
+    summary = report(tmp_path)
+    assert summary["tasks"] == ["hopper-medium", "walker2d-medium", "maze2d-umaze"]
+    last = format_table(summary).split("best checkpoint")[0]
+    rows = [line.split(" | ")[0].lstrip("| ") for line in last.splitlines() if "| " in line]
+    assert rows[1:] == [
+        "hopper-medium",
+        "walker2d-medium",
+        "**Sum, locomotion**",
+        "maze2d-umaze",
+        "**Sum, maze2d**",
+    ]
+    assert "| **Sum, locomotion** | 42.0 |" in last and "| **Sum, maze2d** | 10.0 |" in last
+
+
 def test_report_reads_a_reused_runs_training_time_from_its_summary(tmp_path: Path) -> None:
     """A cell whose invocation only reused a trained run records 0 s of training; the
     table takes the run's own time from its train_summary.json, or says it is unknown."""

@@ -362,9 +362,8 @@ def report(out: Path) -> dict[str, Any]:
     if not paths:
         raise FileNotFoundError(f"{out}/cells holds no cell results; run `doctor-rl benchmark`")
     cells = [json.loads(p.read_text()) for p in paths]
-    order = {name: i for i, name in enumerate(TASKS)}  # the registry's (the paper's) order
     names = dict.fromkeys(c["cell"]["task"] for c in cells)
-    tasks = sorted(names, key=lambda name: (order.get(name, len(order)), name))
+    tasks = sorted(names, key=_task_order)
     methods = [m for m in BENCHMARK_METHODS if any(c["cell"]["method"] == m for c in cells)]
     table: dict[str, dict[str, dict[str, Any]]] = {}
     for task in tasks:
@@ -452,8 +451,25 @@ def plot_curves(summary: dict[str, Any], path: Path) -> None:
     os.replace(tmp, path)
 
 
+# The paper's tables: Gym locomotion (Table 1), then Maze2D and Adroit (Table 3).
+_FAMILY_ORDER = ("locomotion", "maze2d", "adroit")
+
+
+def _family(task: str) -> str:
+    return TASKS[task].family if task in TASKS else "other"
+
+
+def _task_order(task: str) -> tuple[int, int, str]:
+    """The paper's order: by family as in its tables, then the registry's order."""
+    family = _family(task)
+    rank = _FAMILY_ORDER.index(family) if family in _FAMILY_ORDER else len(_FAMILY_ORDER)
+    order = {name: i for i, name in enumerate(TASKS)}
+    return rank, order.get(task, len(order)), task
+
+
 def format_table(summary: dict[str, Any]) -> str:
     methods, tasks, table = summary["methods"], summary["tasks"], summary["table"]
+    families = list(dict.fromkeys(_family(task) for task in tasks))
     lines: list[str] = []
     for which, title in (("last", "last checkpoint"), ("best", "best checkpoint")):
         lines += [
@@ -462,26 +478,28 @@ def format_table(summary: dict[str, Any]) -> str:
             "| task | " + " | ".join(methods) + " |",
             "|" + "---|" * (len(methods) + 1),
         ]
-        sums = dict.fromkeys(methods, 0.0)
-        complete = dict.fromkeys(methods, True)
-        for task in tasks:
-            cells = []
-            for method in methods:
-                entry = table[task].get(method)
-                if entry is None:
-                    cells.append("–")
-                    complete[method] = False
-                    continue
-                sums[method] += entry[which]["mean"]
-                seeds = len(entry["seeds"])
-                spread = f" ± {entry[which]['std']:.1f}" if seeds > 1 else ""  # none from 1 seed
-                cells.append(f"{entry[which]['mean']:.1f}{spread} ({seeds})")
-            lines.append(f"| {task} | " + " | ".join(cells) + " |")
-        lines.append(
-            "| **Sum** | "
-            + " | ".join(f"{sums[m]:.1f}" if complete[m] else "–" for m in methods)
-            + " |"
-        )
+        for family in families:  # one block and one Sum per family, as in the paper
+            sums = dict.fromkeys(methods, 0.0)
+            complete = dict.fromkeys(methods, True)
+            for task in (t for t in tasks if _family(t) == family):
+                cells = []
+                for method in methods:
+                    entry = table[task].get(method)
+                    if entry is None:
+                        cells.append("–")
+                        complete[method] = False
+                        continue
+                    sums[method] += entry[which]["mean"]
+                    seeds = len(entry["seeds"])
+                    spread = f" ± {entry[which]['std']:.1f}" if seeds > 1 else ""  # 1 seed: none
+                    cells.append(f"{entry[which]['mean']:.1f}{spread} ({seeds})")
+                lines.append(f"| {task} | " + " | ".join(cells) + " |")
+            label = "**Sum**" if len(families) == 1 else f"**Sum, {family}**"
+            lines.append(
+                f"| {label} | "
+                + " | ".join(f"{sums[m]:.1f}" if complete[m] else "–" for m in methods)
+                + " |"
+            )
         lines.append("")
     lines += [
         "(n) = seeds. Wall time per cell, mean (train + evaluation of every checkpoint; "
