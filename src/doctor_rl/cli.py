@@ -812,6 +812,9 @@ def list_tasks() -> None:
 
 
 def main() -> None:
+    from doctor_rl.provenance import code_version
+
+    code_version()  # the version of the code this process loads, before it can change
     app()
 
 

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import functools
 import subprocess
 from importlib import metadata
 from pathlib import Path
@@ -38,8 +39,13 @@ def _git(*args: str) -> str:
     return done.stdout.strip()
 
 
+@functools.cache
 def code_version() -> str:
-    """``<package version>+g<commit>[.dirty]`` from a git checkout, else the package version."""
+    """``<package version>+g<commit>[.dirty]`` from a git checkout, else the package version.
+
+    Read once per process and kept: the code a process runs is the code it loaded, so a
+    long sweep records the version it started with, not a later commit (or edit) of the
+    checkout it was loaded from. The CLI reads it as it starts."""
     root = Path(__file__).resolve().parent
     try:
         commit = _git("rev-parse", "--short=12", "HEAD")
