@@ -21,6 +21,7 @@ from __future__ import annotations
 import json
 import os
 import platform
+import textwrap
 import time
 from collections.abc import Sequence
 from dataclasses import asdict, dataclass, field
@@ -437,14 +438,10 @@ def plot_curves(summary: dict[str, Any], path: Path) -> None:
         ax.legend(fontsize=7)
     for ax in list(axes.flat)[len(tasks) :]:
         ax.set_visible(False)
-    fig.text(
-        0.01,
-        0.005,
-        f"mean ± std over seeds (n); code {', '.join(summary['code_versions'])}",
-        fontsize=6,
-        color="grey",
-    )
-    fig.tight_layout(rect=(0, 0.02, 1, 1))
+    footer = f"mean ± std over seeds (n); code {', '.join(summary['code_versions'])}"
+    footer = textwrap.fill(footer, width=int(40 * columns))  # long version lists wrap
+    fig.text(0.01, 0.005, footer, fontsize=6, color="grey", va="bottom")
+    fig.tight_layout(rect=(0, 0.015 * (1 + footer.count("\n")) + 0.01, 1, 1))
     tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp.png")
     fig.savefig(tmp, dpi=110)
     plt.close(fig)
