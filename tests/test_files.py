@@ -4,7 +4,9 @@ import json
 import multiprocessing
 from pathlib import Path
 
-from doctor_rl.files import update_json, write_json
+import pytest
+
+from doctor_rl.files import atomic_path, update_json, write_json
 
 
 def test_write_json_leaves_no_temporary_file_and_spares_another_writers(tmp_path: Path) -> None:
@@ -39,3 +41,13 @@ def test_update_json_from_two_processes_keeps_every_edit(tmp_path: Path) -> None
     items = json.loads(target.read_text())["items"]
     assert sorted(map(tuple, items)) == [(w, i) for w in range(2) for i in range(60)]
     assert [p.name for p in tmp_path.iterdir() if p.name.endswith(".tmp")] == []
+
+
+def test_atomic_path_leaves_nothing_behind_when_the_write_fails(tmp_path: Path) -> None:
+    target = tmp_path / "table.png"
+    target.write_text("old")
+    with pytest.raises(RuntimeError), atomic_path(target) as tmp:
+        tmp.write_text("half")
+        raise RuntimeError("writer died")
+    assert target.read_text() == "old"  # the previous file is untouched
+    assert [p.name for p in tmp_path.iterdir()] == ["table.png"]  # and no temporary file

@@ -12,12 +12,23 @@ from pathlib import Path
 from typing import Any
 
 
-def write_text_atomic(path: Path, text: str) -> None:
-    # The temporary name carries the process id: two processes writing the same target
-    # (two sweeps into one folder) must not rename each other's half-written file away.
+@contextmanager
+def atomic_path(path: Path) -> Iterator[Path]:
+    """A temporary name beside ``path`` to write to; renamed onto ``path`` when the
+    block ends normally, removed if it raises. The name carries the process id: two
+    processes writing the same target (two sweeps into one folder) must not rename
+    each other's half-written file away."""
     tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-    tmp.write_text(text)
-    os.replace(tmp, path)
+    try:
+        yield tmp
+        os.replace(tmp, path)
+    finally:
+        tmp.unlink(missing_ok=True)
+
+
+def write_text_atomic(path: Path, text: str) -> None:
+    with atomic_path(path) as tmp:
+        tmp.write_text(text)
 
 
 def write_json(path: Path, payload: dict[str, Any]) -> None:

@@ -15,6 +15,7 @@ import numpy as np
 from doctor_rl.data import minari_io
 from doctor_rl.data.dataset import EpisodeDataset
 from doctor_rl.data.validate import DatasetError, DatasetNotFoundError, ExpectedShapes, validated
+from doctor_rl.files import atomic_path
 from doctor_rl.tasks import TASKS, Task, get_task
 
 D4RL_KEYS = ("observations", "actions", "rewards", "terminals", "timeouts")
@@ -208,25 +209,18 @@ def save_hdf5(dataset: EpisodeDataset, path: str | Path) -> Path:
     Episode ends go to ``terminals`` / ``timeouts``; ``next_observations`` is written
     when each episode's final observation is known, so a round trip is exact.
     """
-    import os
-
     import h5py
 
     target = Path(path)
-    tmp = target.with_name(f".{target.name}.tmp")
-    try:
-        with h5py.File(tmp, "w") as file:
-            file["observations"] = dataset.observations
-            file["actions"] = dataset.actions
-            file["rewards"] = dataset.rewards
-            file["terminals"] = dataset.terminations
-            file["timeouts"] = dataset.truncations
-            if dataset.final_observations is not None:
-                next_obs = np.empty_like(dataset.observations)
-                next_obs[:-1] = dataset.observations[1:]
-                next_obs[dataset.episode_starts[1:] - 1] = dataset.final_observations
-                file["next_observations"] = next_obs
-        os.replace(tmp, target)
-    finally:
-        tmp.unlink(missing_ok=True)
+    with atomic_path(target) as tmp, h5py.File(tmp, "w") as file:
+        file["observations"] = dataset.observations
+        file["actions"] = dataset.actions
+        file["rewards"] = dataset.rewards
+        file["terminals"] = dataset.terminations
+        file["timeouts"] = dataset.truncations
+        if dataset.final_observations is not None:
+            next_obs = np.empty_like(dataset.observations)
+            next_obs[:-1] = dataset.observations[1:]
+            next_obs[dataset.episode_starts[1:] - 1] = dataset.final_observations
+            file["next_observations"] = next_obs
     return target

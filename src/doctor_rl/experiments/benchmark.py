@@ -30,7 +30,7 @@ from typing import TYPE_CHECKING, Any, Literal
 
 import numpy as np
 
-from doctor_rl.files import update_json, write_json, write_text_atomic
+from doctor_rl.files import atomic_path, update_json, write_json, write_text_atomic
 from doctor_rl.provenance import code_version, package_versions
 from doctor_rl.tasks import LOCAL_LABEL, TASKS
 
@@ -442,10 +442,9 @@ def plot_curves(summary: dict[str, Any], path: Path) -> None:
     footer = textwrap.fill(footer, width=int(40 * columns))  # long version lists wrap
     fig.text(0.01, 0.005, footer, fontsize=6, color="grey", va="bottom")
     fig.tight_layout(rect=(0, 0.015 * (1 + footer.count("\n")) + 0.01, 1, 1))
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp.png")
-    fig.savefig(tmp, dpi=110)
+    with atomic_path(path) as tmp:
+        fig.savefig(tmp, dpi=110, format="png")
     plt.close(fig)
-    os.replace(tmp, path)
 
 
 # The paper's tables: Gym locomotion (Table 1), then Maze2D and Adroit (Table 3).

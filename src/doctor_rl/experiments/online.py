@@ -29,7 +29,7 @@ import numpy as np
 
 from doctor_rl.checkpoint import latest_checkpoint
 from doctor_rl.config import preset
-from doctor_rl.files import write_json, write_text_atomic
+from doctor_rl.files import atomic_path, write_json, write_text_atomic
 from doctor_rl.finetune import Explore, FinetuneConfig, FineTuner, read_csv
 from doctor_rl.provenance import code_version, package_versions
 from doctor_rl.train import train_or_reuse
@@ -266,7 +266,6 @@ def plot(summary: dict[str, Any], path: Path) -> None:
         fontsize=8,
     )
     fig.tight_layout()
-    tmp = path.with_name(f".{path.stem}.tmp.png")
-    fig.savefig(tmp, dpi=110)
+    with atomic_path(path) as tmp:
+        fig.savefig(tmp, dpi=110, format="png")
     plt.close(fig)
-    tmp.replace(path)
