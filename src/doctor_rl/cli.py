@@ -701,10 +701,12 @@ def benchmark_command(
             overrides[key] = value
     if executor not in ("local", "ray"):
         raise ValueError(f"--executor must be local or ray, got {executor!r}")
+    task_list = [t.strip() for t in tasks.split(",") if t.strip()]
+    method_list = [m.strip() for m in methods.split(",") if m.strip()]
     if dry_run:
         cells = plan_cells(
-            [t.strip() for t in tasks.split(",") if t.strip()],
-            [m.strip() for m in methods.split(",") if m.strip()],
+            task_list,
+            method_list,
             list(range(seeds)),
             preset=preset_name,
             episodes=episodes,
@@ -718,8 +720,8 @@ def benchmark_command(
         typer.echo(f"{done} of {len(cells)} cells done, {len(cells) - done} to run")
         return
     summary = run_benchmark(
-        [t.strip() for t in tasks.split(",") if t.strip()],
-        [m.strip() for m in methods.split(",") if m.strip()],
+        task_list,
+        method_list,
         list(range(seeds)),
         Path(out),
         preset_name=preset_name,

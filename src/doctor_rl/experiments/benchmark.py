@@ -152,11 +152,11 @@ def cell_state(cell: Cell, out: Path) -> str:
     if _finished(cell, out) is not None:
         return "done"
     run_dir = out / "runs" / cell.name
-    saved = sorted(p.name for p in (run_dir / "checkpoints").glob("step_*"))
+    saved = sorted((run_dir / "checkpoints").glob("step_*"))  # folders or .safetensors
     evaluated = len(list((run_dir / "eval").glob("bench_*.json")))
     if not saved and not evaluated:
         return "to do"
-    last = int(saved[-1].split("_")[1].split(".")[0]) if saved else 0
+    last = int(saved[-1].stem.split("_")[1]) if saved else 0
     return f"started: {len(saved)} checkpoints (last step {last}), {evaluated} evaluated"
 
 
@@ -449,6 +449,7 @@ def plot_curves(summary: dict[str, Any], path: Path) -> None:
 
 # The paper's tables: Gym locomotion (Table 1), then Maze2D and Adroit (Table 3).
 _FAMILY_ORDER = ("locomotion", "maze2d", "adroit")
+_REGISTRY_ORDER = {name: i for i, name in enumerate(TASKS)}
 
 
 def _family(task: str) -> str:
@@ -459,8 +460,7 @@ def _task_order(task: str) -> tuple[int, int, str]:
     """The paper's order: by family as in its tables, then the registry's order."""
     family = _family(task)
     rank = _FAMILY_ORDER.index(family) if family in _FAMILY_ORDER else len(_FAMILY_ORDER)
-    order = {name: i for i, name in enumerate(TASKS)}
-    return rank, order.get(task, len(order)), task
+    return rank, _REGISTRY_ORDER.get(task, len(_REGISTRY_ORDER)), task
 
 
 def format_table(summary: dict[str, Any]) -> str:
