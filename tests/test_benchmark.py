@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import json
+import threading
+import time
 from pathlib import Path
 
 import pytest
@@ -18,6 +20,7 @@ from doctor_rl.experiments.benchmark import (
     run_cell,
     run_cells,
 )
+from doctor_rl.files import locked
 from doctor_rl.train import Trainer
 
 FAST = ["--preset", "tiny", "--seeds", "1", "--episodes", "2", "--num-candidates", "2", "--quiet"]
@@ -84,6 +87,51 @@ def test_a_cell_killed_mid_run_is_resumed(maze_data: Path, tmp_path: Path) -> No
     assert [int(line.split(",")[0]) for line in metrics[1:]] == [1, 2, 3, 4, 5, 6]
     again = run_cell(cell, out)  # finished: read back, not redone
     assert again == result
+
+
+def test_a_cell_another_sweep_is_running_is_left_for_the_end(
+    maze_data: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """Two sweeps into one folder share the work: a cell claimed elsewhere (here by a
+    thread holding its lock, as a second process would) is skipped at first, the next
+    cell runs, then the claimed one is waited for and run once the claim goes."""
+    out = tmp_path / "bench"
+    first, second = (Cell("maze2d-umaze", m, 0, "tiny", 2, 2) for m in ("mtm", "dt"))
+    claimed, release = threading.Event(), threading.Event()
+
+    def other_sweep() -> None:
+        with locked(out / "runs" / first.name):
+            claimed.set()
+            release.wait(timeout=120)
+
+    holder = threading.Thread(target=other_sweep)
+    holder.start()
+    assert claimed.wait(timeout=10)
+    assert cell_state(first, out) == "running in another process"
+    assert cell_state(second, out) == "to do"
+
+    def release_once_second_is_done() -> None:
+        deadline = time.monotonic() + 120
+        while not (out / "cells" / f"{second.name}.json").exists():
+            if time.monotonic() > deadline:
+                break
+            time.sleep(0.05)
+        release.set()
+
+    watcher = threading.Thread(target=release_once_second_is_done)
+    watcher.start()
+    try:
+        results = run_cells([first, second], out, progress=True)
+    finally:
+        release.set()
+        holder.join()
+        watcher.join()
+    printed = capsys.readouterr().out
+    skipped = printed.index("running in another process: left for the end")
+    assert printed.index("[2/2] maze2d-umaze__dt__s0") > skipped
+    assert printed.index("[1/2] maze2d-umaze__mtm__s0: waiting") > printed.index("[2/2]")
+    assert [r["cell"]["method"] for r in results] == ["mtm", "dt"]
+    assert cell_state(first, out) == cell_state(second, out) == "done"
 
 
 def test_a_cell_evaluated_under_another_double_check_is_evaluated_again(

@@ -35,15 +35,42 @@ def write_json(path: Path, payload: dict[str, Any]) -> None:
     write_text_atomic(path, json.dumps(payload, indent=2) + "\n")
 
 
-@contextmanager
-def locked(path: Path) -> Iterator[None]:
-    """Hold an exclusive lock on ``path`` (through ``.NAME.lock`` beside it) for the
-    duration of the block; other processes calling ``locked`` on it wait."""
-    lock = path.with_name(f".{path.name}.lock")
-    with lock.open("a") as handle:
-        fcntl.flock(handle, fcntl.LOCK_EX)
+def _lock_file(path: Path) -> Path:
+    return path.with_name(f".{path.name}.lock")
+
+
+def held_elsewhere(path: Path) -> bool:
+    """Whether another process holds ``locked(path)`` now. Writes nothing (a dry run
+    asks this): no lock file means nobody holds it."""
+    lock = _lock_file(path)
+    if not lock.exists():
+        return False
+    with lock.open("r") as handle:
         try:
-            yield
+            fcntl.flock(handle, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            return True
+        fcntl.flock(handle, fcntl.LOCK_UN)
+    return False
+
+
+@contextmanager
+def locked(path: Path, wait: bool = True) -> Iterator[bool]:
+    """Hold an exclusive lock on ``path`` (through ``.NAME.lock`` beside it) for the
+    duration of the block; other processes calling ``locked`` on it wait. With
+    ``wait=False`` a lock held elsewhere is not waited for: the block runs without it
+    and gets ``False`` (``True`` when it holds the lock). The lock is the kernel's
+    (``flock``): it goes with the process, so one killed mid-block leaves none behind."""
+    lock = _lock_file(path)
+    lock.parent.mkdir(parents=True, exist_ok=True)
+    with lock.open("a") as handle:
+        try:
+            fcntl.flock(handle, fcntl.LOCK_EX if wait else fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            yield False
+            return
+        try:
+            yield True
         finally:
             fcntl.flock(handle, fcntl.LOCK_UN)
 

@@ -30,7 +30,14 @@ from typing import TYPE_CHECKING, Any, Literal
 
 import numpy as np
 
-from doctor_rl.files import atomic_path, update_json, write_json, write_text_atomic
+from doctor_rl.files import (
+    atomic_path,
+    held_elsewhere,
+    locked,
+    update_json,
+    write_json,
+    write_text_atomic,
+)
 from doctor_rl.provenance import code_version, package_versions
 from doctor_rl.tasks import LOCAL_LABEL, TASKS
 
@@ -152,6 +159,8 @@ def cell_state(cell: Cell, out: Path) -> str:
     if _finished(cell, out) is not None:
         return "done"
     run_dir = out / "runs" / cell.name
+    if held_elsewhere(run_dir):
+        return "running in another process"
     saved = sorted((run_dir / "checkpoints").glob("step_*"))  # folders or .safetensors
     evaluated = len(list((run_dir / "eval").glob("bench_*.json")))
     if not saved and not evaluated:
@@ -177,17 +186,39 @@ def plan_cells(
 
 
 def run_cell(cell: Cell, out: Path, progress: bool = False) -> dict[str, Any]:
-    """Train (or resume) and evaluate one cell; returns (and writes) its result."""
+    """Train (or resume) and evaluate one cell; returns (and writes) its result.
+
+    Two processes sweeping one folder never run the same cell: a cell is claimed
+    (``locked`` on ``out/runs/<cell>``) while it trains and is evaluated, and a cell
+    claimed by another process is waited for — then its result is read back, or the
+    cell is resumed if that process stopped."""
+    result = _claim_and_run(cell, out, progress, wait=True)
+    assert result is not None  # waited for the claim, so it ran (or was read back)
+    return result
+
+
+def _claim_and_run(cell: Cell, out: Path, progress: bool, wait: bool) -> dict[str, Any] | None:
+    """:func:`run_cell`; with ``wait=False`` a cell claimed elsewhere is left: None."""
+    if cell.method not in BENCHMARK_METHODS:
+        raise ValueError(f"unknown method '{cell.method}' ({', '.join(BENCHMARK_METHODS)})")
+    finished = _finished(cell, out)
+    if finished is not None:
+        return finished
+    with locked(out / "runs" / cell.name, wait=wait) as claimed:
+        if not claimed:
+            return None
+        return _train_and_evaluate(cell, out, progress)
+
+
+def _train_and_evaluate(cell: Cell, out: Path, progress: bool) -> dict[str, Any]:
     from doctor_rl.agent import load
     from doctor_rl.baselines.d3rlpy_adapter import D3RLPY_METHODS, D3rlpyAgent
     from doctor_rl.evaluate import EvaluatedAgent, evaluate
 
-    if cell.method not in BENCHMARK_METHODS:
-        raise ValueError(f"unknown method '{cell.method}' ({', '.join(BENCHMARK_METHODS)})")
     ours_evaluated = cell.method in ("doctor", "mtm")  # evaluated by our double check
     check = _double_check(cell)
     path = out / "cells" / f"{cell.name}.json"
-    finished = _finished(cell, out)
+    finished = _finished(cell, out)  # again: another process may have finished it
     if finished is not None:
         return finished
     run_dir = out / "runs" / cell.name
@@ -257,12 +288,25 @@ def run_cells(
     progress: bool = True,
 ) -> list[dict[str, Any]]:
     if executor == "local":
-        results = []
+        # A cell another process is running (a second sweep into the same folder) is
+        # left for the end, then waited for: two local sweeps share the work.
+        results: dict[int, dict[str, Any]] = {}
+        deferred = []
         for index, cell in enumerate(cells):
             if progress:
                 print(f"[{index + 1}/{len(cells)}] {cell.name}", flush=True)
-            results.append(run_cell(cell, out, progress=progress))
-        return results
+            result = _claim_and_run(cell, out, progress, wait=False)
+            if result is None:
+                if progress:
+                    print("  running in another process: left for the end", flush=True)
+                deferred.append(index)
+            else:
+                results[index] = result
+        for index in deferred:
+            if progress:
+                print(f"[{index + 1}/{len(cells)}] {cells[index].name}: waiting", flush=True)
+            results[index] = run_cell(cells[index], out, progress=progress)
+        return [results[index] for index in range(len(cells))]
     if executor != "ray":
         raise ValueError(f"executor must be local or ray, got {executor!r}")
     try:
