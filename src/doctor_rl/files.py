@@ -42,16 +42,10 @@ def _lock_file(path: Path) -> Path:
 def held_elsewhere(path: Path) -> bool:
     """Whether another process holds ``locked(path)`` now. Writes nothing (a dry run
     asks this): no lock file means nobody holds it."""
-    lock = _lock_file(path)
-    if not lock.exists():
+    if not _lock_file(path).exists():
         return False
-    with lock.open("r") as handle:
-        try:
-            fcntl.flock(handle, fcntl.LOCK_EX | fcntl.LOCK_NB)
-        except BlockingIOError:
-            return True
-        fcntl.flock(handle, fcntl.LOCK_UN)
-    return False
+    with locked(path, wait=False) as claimed:  # the file exists: opening it writes nothing
+        return not claimed
 
 
 @contextmanager
