@@ -89,6 +89,31 @@ def test_a_cell_killed_mid_run_is_resumed(maze_data: Path, tmp_path: Path) -> No
     assert again == result
 
 
+def test_a_sweep_on_other_data_than_its_finished_cells_is_refused(
+    maze_data: Path, tmp_path: Path
+) -> None:
+    """Rebuilt (or replaced) data must not be averaged with cells trained on the old."""
+    out = tmp_path / "bench"
+    runner = CliRunner()
+    first = runner.invoke(app, ["benchmark", "--methods", "dt", "--out", str(out), *FAST])
+    assert first.exit_code == 0, first.output
+    rebuilt = runner.invoke(
+        app, ["data", "build", "maze2d-umaze", "--steps", "2000", "--seed", "1", "--force"]
+    )
+    assert rebuilt.exit_code == 0, rebuilt.output
+    more = [*FAST[:2], "--seeds", "2", *FAST[4:]]  # seed 1 is to run, on the new data
+    refused = runner.invoke(app, ["benchmark", "--methods", "dt", "--out", str(out), *more])
+    assert refused.exit_code == 2, refused.output
+    assert "differs from the data" in refused.output and "maze2d-umaze__dt__s0" in refused.output
+    assert not (out / "runs" / "maze2d-umaze__dt__s1").exists()
+    # Cells of one task on two datasets are not averaged by `report` either.
+    done = json.loads((out / "cells" / "maze2d-umaze__dt__s0.json").read_text())
+    done["cell"]["seed"], done["dataset"]["content_hash"] = 1, "cd" * 32
+    (out / "cells" / "maze2d-umaze__dt__s1.json").write_text(json.dumps(done))
+    mixed = runner.invoke(app, ["report", str(out)])
+    assert mixed.exit_code == 2 and "different datasets" in mixed.output, mixed.output
+
+
 def test_a_cell_another_sweep_is_running_is_left_for_the_end(
     maze_data: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:

@@ -29,6 +29,12 @@ def test_build_info_list(minari_root: Path) -> None:
     assert again.exit_code == 2 and "--force" in again.output
 
 
+def test_help_shows_the_extras_to_install() -> None:
+    """Square brackets in help text are rich markup unless escaped: the extra stays."""
+    shown = CliRunner().invoke(app, ["data", "build", "--help"], terminal_width=200)
+    assert shown.exit_code == 0 and 'pip install "doctor-rl[behaviour]"' in shown.output
+
+
 def test_unknown_task_and_missing_dataset_exit_2(minari_root: Path) -> None:
     runner = CliRunner()
     unknown = runner.invoke(app, ["data", "build", "maze3d"])

@@ -91,7 +91,7 @@ def data_build(
     """Build a D4RL-style dataset locally and write it to the Minari folder.
 
     Locomotion builds train the robot's behaviour agent with Stable-Baselines3 first
-    (`pip install "doctor-rl[behaviour]"`), checkpointing as they go: re-running the same
+    (`pip install "doctor-rl\\[behaviour]"`), checkpointing as they go: re-running the same
     command resumes."""
     from doctor_rl.data.build import build_dataset
     from doctor_rl.tasks import get_task

@@ -30,6 +30,7 @@ from typing import TYPE_CHECKING, Any, Literal
 
 import numpy as np
 
+from doctor_rl.data.validate import DatasetError
 from doctor_rl.files import (
     atomic_path,
     held_elsewhere,
@@ -280,6 +281,44 @@ def _train_and_evaluate(cell: Cell, out: Path, progress: bool) -> dict[str, Any]
     return written
 
 
+def _dataset_spec(cell: Cell) -> str:
+    from doctor_rl.config import preset
+
+    config = preset(cell.preset, task=cell.task, seed=cell.seed, **cell.overrides)
+    return config.dataset or config.task
+
+
+def check_datasets(cells: Sequence[Cell], out: Path) -> None:
+    """Refuse a sweep whose data differ from the data ``out``'s finished cells of the
+    same task were trained on (e.g. a dataset rebuilt on another machine, or replaced):
+    its rows would average seeds over different datasets. Each task's data are loaded
+    once, and only when some of its cells are still to run and others are finished."""
+    from doctor_rl.data.loaders import load as load_dataset
+
+    finished: dict[str, dict[str, list[str]]] = {}  # task → hash → finished cells
+    for path in sorted((out / "cells").glob("*.json")):
+        result = json.loads(path.read_text())
+        task, recorded = result["cell"]["task"], result["dataset"]["content_hash"]
+        finished.setdefault(task, {}).setdefault(recorded, []).append(path.name)
+    checked: set[str] = set()
+    for cell in cells:
+        if cell.task in checked or cell.task not in finished or _finished(cell, out):
+            continue
+        checked.add(cell.task)
+        spec = _dataset_spec(cell)
+        current = load_dataset(spec, task=cell.task).content_hash()
+        recorded = finished[cell.task]
+        if current not in recorded or len(recorded) > 1:
+            seen = "; ".join(f"{h[:12]}… in {', '.join(names)}" for h, names in recorded.items())
+            raise DatasetError(
+                spec,
+                f"content hash {current[:12]}… differs from the data {out}/cells holds "
+                f"for {cell.task} ({seen}); rebuild the same data, or sweep into a new "
+                "folder",
+                field="content_hash",
+            )
+
+
 def run_cells(
     cells: Sequence[Cell],
     out: Path,
@@ -357,6 +396,7 @@ def run_benchmark(
         overrides=dict(overrides),
     )
     out.mkdir(parents=True, exist_ok=True)
+    check_datasets(cells, out)
     started = time.perf_counter()
     # The command is recorded when it starts (wall_s None until it finishes), so a
     # sweep that is stopped on the way still says what ran.
@@ -408,6 +448,19 @@ def report(out: Path) -> dict[str, Any]:
         raise FileNotFoundError(f"{out}/cells holds no cell results; run `doctor-rl benchmark`")
     cells = [json.loads(p.read_text()) for p in paths]
     names = dict.fromkeys(c["cell"]["task"] for c in cells)
+    for task in names:  # a row averages seeds, and a table compares methods, on one dataset
+        hashes: dict[str, list[str]] = {}
+        for path, cell in zip(paths, cells, strict=True):
+            if cell["cell"]["task"] == task:
+                hashes.setdefault(cell["dataset"]["content_hash"], []).append(path.name)
+        if len(hashes) > 1:
+            seen = "; ".join(f"{h[:12]}… in {', '.join(n)}" for h, n in hashes.items())
+            raise DatasetError(
+                str(out / "cells"),
+                f"the {task} cells were trained on different datasets ({seen}); "
+                "move one dataset's cells to another folder",
+                field="dataset.content_hash",
+            )
     tasks = sorted(names, key=_task_order)
     methods = [m for m in BENCHMARK_METHODS if any(c["cell"]["method"] == m for c in cells)]
     table: dict[str, dict[str, dict[str, Any]]] = {}
