@@ -83,6 +83,7 @@ def test_a_cell_killed_mid_run_is_resumed(maze_data: Path, tmp_path: Path) -> No
     Trainer(preset("tiny", seed=0), out / "runs" / cell.name, progress=False).train(until=3)
     result = run_cell(cell, out)
     assert result["resumed_from_step"] == 3 and result["last"]["step"] == 6
+    assert result["run_train_wall_s"] > 0  # the run's own training time, kept in the cell
     metrics = (out / "runs" / cell.name / "metrics.csv").read_text().splitlines()
     assert [int(line.split(",")[0]) for line in metrics[1:]] == [1, 2, 3, 4, 5, 6]
     again = run_cell(cell, out)  # finished: read back, not redone
@@ -268,10 +269,10 @@ def test_report_reads_a_reused_runs_training_time_from_its_summary(tmp_path: Pat
     """A cell whose invocation only reused a trained run records 0 s of training; the
     table takes the run's own time from its train_summary.json, or says it is unknown."""
 
-    def cell(method: str, run: Path, train_wall: float) -> dict[str, object]:
+    def cell(method: str, run: Path, train_wall: float, seed: int = 0) -> dict[str, object]:
         score = {"normalized_mean": 1.0, "step": 1}
         return {
-            "cell": {"task": "a", "method": method, "seed": 0},
+            "cell": {"task": "a", "method": method, "seed": seed},
             "run": str(run),
             "checkpoints": [score],
             "last": score,
@@ -297,6 +298,14 @@ def test_report_reads_a_reused_runs_training_time_from_its_summary(tmp_path: Pat
     assert table["dt"]["train_wall_s"] == 50.0
     text = format_table(summary)
     assert "| a | doctor | 123 | 2 |" in text and "| a | iql | – | 2 |" in text
+    # Newer cells carry the reused run's time themselves (the run folder may be gone);
+    # a mean over fewer seeds than the row has says so.
+    recorded = cell("doctor", tmp_path / "gone", 0.0, seed=1) | {"run_train_wall_s": 76.6}
+    (tmp_path / "cells" / "4.json").write_text(json.dumps(recorded))
+    (tmp_path / "cells" / "5.json").write_text(json.dumps(cell("doctor", tmp_path / "gone", 0, 2)))
+    summary = report(tmp_path)
+    assert summary["table"]["a"]["doctor"]["train_wall_s"] == 100.0
+    assert "| a | doctor | 100 (2 of 3) | 2 |" in format_table(summary)
 
 
 def test_ray_executor_runs_two_cells(maze_data: Path, tmp_path: Path) -> None:

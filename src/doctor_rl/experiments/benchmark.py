@@ -269,6 +269,7 @@ def _train_and_evaluate(cell: Cell, out: Path, progress: bool) -> dict[str, Any]
         "best": max(scores, key=lambda s: s["normalized_mean"]),
         "resumed_from_step": resumed_from,
         "train_wall_s": round(train_wall, 1),
+        "run_train_wall_s": _summary_wall(run_dir),  # the run's, if this call reused it
         "eval_wall_s": round(eval_wall, 1),
         "reference": payload["reference"],
         "code_version": code_version(),
@@ -418,18 +419,26 @@ def run_benchmark(
     return report(out)
 
 
+def _summary_wall(run_dir: Path) -> float | None:
+    summary = run_dir / "train_summary.json"
+    if not summary.exists():
+        return None
+    wall = json.loads(summary.read_text()).get("wall_s")
+    return float(wall) if wall is not None else None
+
+
 def _train_wall(cell: dict[str, Any]) -> float | None:
     """A cell's training wall time. A cell whose invocation only reused a trained run
-    (train_wall_s ≈ 0) takes it from the run's ``train_summary.json`` — that run's last
-    training segment, a lower bound if the training itself was resumed; None (d3rlpy
-    runs have no summary) when neither is known."""
+    (train_wall_s ≈ 0) takes the run's own — that run's last training segment (from its
+    ``train_summary.json``), a lower bound if the training itself was resumed — as the
+    cell recorded it (``run_train_wall_s``) or, for cells written before that field,
+    from the run folder if it is still there; None (d3rlpy runs have no summary) when
+    neither is known."""
     if cell["train_wall_s"] >= 1.0:
         return float(cell["train_wall_s"])
-    summary = Path(cell["run"]) / "train_summary.json"
-    if summary.exists():
-        wall = json.loads(summary.read_text()).get("wall_s")
-        return float(wall) if wall is not None else None
-    return None
+    if cell.get("run_train_wall_s") is not None:
+        return float(cell["run_train_wall_s"])
+    return _summary_wall(Path(cell["run"]))
 
 
 def _mean_std(values: Sequence[float]) -> tuple[float, float]:
@@ -439,6 +448,13 @@ def _mean_std(values: Sequence[float]) -> tuple[float, float]:
 
 def _seconds(value: float | None) -> str:
     return "–" if value is None else f"{value:.0f}"
+
+
+def _train_seconds(entry: dict[str, Any]) -> str:
+    """The mean training wall, and over how many seeds when not all of them are known."""
+    known, seeds = entry.get("train_wall_seeds", len(entry["seeds"])), len(entry["seeds"])
+    text = _seconds(entry["train_wall_s"])
+    return text if known in (0, seeds) else f"{text} ({known} of {seeds})"
 
 
 def report(out: Path) -> dict[str, Any]:
@@ -476,6 +492,7 @@ def report(out: Path) -> dict[str, Any]:
             walls = [w for w in map(_train_wall, mine) if w is not None]
             entry["curve"] = _curve(mine)
             entry["train_wall_s"] = round(float(np.mean(walls)), 1) if walls else None
+            entry["train_wall_seeds"] = len(walls)  # of len(seeds): the others unknown
             entry["eval_wall_s"] = round(float(np.mean([c["eval_wall_s"] for c in mine])), 1)
             entry["dataset_hash"] = mine[0]["dataset"]["content_hash"]
             entry["label"] = mine[0]["dataset"].get("label")
@@ -596,8 +613,9 @@ def format_table(summary: dict[str, Any]) -> str:
         lines.append("")
     lines += [
         "(n) = seeds. Wall time per cell, mean (train + evaluation of every checkpoint; "
-        "where a later invocation reused a trained run, its training time is read from "
-        "the run's `train_summary.json` — its last training segment; – where unknown):",
+        "where a later invocation reused a trained run, its training time is the run's "
+        "`train_summary.json` — its last training segment; (k of n): known for k of the "
+        "n seeds; – where unknown):",
         "",
     ]
     lines += ["| task | method | train s | eval s | dataset hash |", "|---|---|---|---|---|"]
@@ -606,7 +624,7 @@ def format_table(summary: dict[str, Any]) -> str:
         for method, entry in table[task].items():
             local = local or entry.get("label") == LOCAL_LABEL
             lines.append(
-                f"| {task} | {method} | {_seconds(entry['train_wall_s'])} "
+                f"| {task} | {method} | {_train_seconds(entry)} "
                 f"| {entry['eval_wall_s']:.0f} "
                 f"| `{str(entry['dataset_hash'])[:12]}` |"
             )
