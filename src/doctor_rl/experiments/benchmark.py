@@ -289,6 +289,21 @@ def _dataset_spec(cell: Cell) -> str:
     return config.dataset or config.task
 
 
+def _hashes_by_task(
+    paths: Sequence[Path], results: Sequence[dict[str, Any]]
+) -> dict[str, dict[str, list[str]]]:
+    """task → dataset content hash → the cell files that hold it."""
+    by_task: dict[str, dict[str, list[str]]] = {}
+    for path, result in zip(paths, results, strict=True):
+        task, recorded = result["cell"]["task"], result["dataset"]["content_hash"]
+        by_task.setdefault(task, {}).setdefault(recorded, []).append(path.name)
+    return by_task
+
+
+def _where(hashes: dict[str, list[str]]) -> str:
+    return "; ".join(f"{h[:12]}… in {', '.join(names)}" for h, names in hashes.items())
+
+
 def check_datasets(cells: Sequence[Cell], out: Path) -> None:
     """Refuse a sweep whose data differ from the data ``out``'s finished cells of the
     same task were trained on (e.g. a dataset rebuilt on another machine, or replaced):
@@ -296,11 +311,8 @@ def check_datasets(cells: Sequence[Cell], out: Path) -> None:
     once, and only when some of its cells are still to run and others are finished."""
     from doctor_rl.data.loaders import load as load_dataset
 
-    finished: dict[str, dict[str, list[str]]] = {}  # task → hash → finished cells
-    for path in sorted((out / "cells").glob("*.json")):
-        result = json.loads(path.read_text())
-        task, recorded = result["cell"]["task"], result["dataset"]["content_hash"]
-        finished.setdefault(task, {}).setdefault(recorded, []).append(path.name)
+    paths = sorted((out / "cells").glob("*.json"))
+    finished = _hashes_by_task(paths, [json.loads(p.read_text()) for p in paths])
     checked: set[str] = set()
     for cell in cells:
         if cell.task in checked or cell.task not in finished or _finished(cell, out):
@@ -310,11 +322,10 @@ def check_datasets(cells: Sequence[Cell], out: Path) -> None:
         current = load_dataset(spec, task=cell.task).content_hash()
         recorded = finished[cell.task]
         if current not in recorded or len(recorded) > 1:
-            seen = "; ".join(f"{h[:12]}… in {', '.join(names)}" for h, names in recorded.items())
             raise DatasetError(
                 spec,
                 f"content hash {current[:12]}… differs from the data {out}/cells holds "
-                f"for {cell.task} ({seen}); rebuild the same data, or sweep into a new "
+                f"for {cell.task} ({_where(recorded)}); rebuild the same data, or sweep into a new "
                 "folder",
                 field="content_hash",
             )
@@ -464,16 +475,12 @@ def report(out: Path) -> dict[str, Any]:
         raise FileNotFoundError(f"{out}/cells holds no cell results; run `doctor-rl benchmark`")
     cells = [json.loads(p.read_text()) for p in paths]
     names = dict.fromkeys(c["cell"]["task"] for c in cells)
-    for task in names:  # a row averages seeds, and a table compares methods, on one dataset
-        hashes: dict[str, list[str]] = {}
-        for path, cell in zip(paths, cells, strict=True):
-            if cell["cell"]["task"] == task:
-                hashes.setdefault(cell["dataset"]["content_hash"], []).append(path.name)
+    # A row averages seeds, and a table compares methods, on one dataset.
+    for task, hashes in _hashes_by_task(paths, cells).items():
         if len(hashes) > 1:
-            seen = "; ".join(f"{h[:12]}… in {', '.join(n)}" for h, n in hashes.items())
             raise DatasetError(
                 str(out / "cells"),
-                f"the {task} cells were trained on different datasets ({seen}); "
+                f"the {task} cells were trained on different datasets ({_where(hashes)}); "
                 "move one dataset's cells to another folder",
                 field="dataset.content_hash",
             )
