@@ -12,9 +12,11 @@ from typer.testing import CliRunner
 
 from doctor_rl.cli import app
 from doctor_rl.config import preset
+from doctor_rl.data.validate import DatasetError
 from doctor_rl.experiments.benchmark import (
     Cell,
     cell_state,
+    check_datasets_on,
     format_table,
     report,
     run_cell,
@@ -319,6 +321,15 @@ def test_ray_executor_runs_two_cells(maze_data: Path, tmp_path: Path) -> None:
             Cell("maze2d-umaze", m, 0, "tiny", 2, 2, {"threads": 1}) for m in ("doctor", "mtm")
         ]
         results = run_cells(cells, tmp_path / "bench", executor="ray", progress=False)
+        # The dataset check runs in a Ray task (where the data are) and its refusal
+        # reaches the caller as the DatasetError itself.
+        finished = tmp_path / "bench" / "cells" / f"{cells[0].name}.json"
+        tampered = json.loads(finished.read_text())
+        tampered["dataset"]["content_hash"] = "ab" * 32
+        finished.write_text(json.dumps(tampered))
+        seed_1 = [Cell("maze2d-umaze", "doctor", 1, "tiny", 2, 2, {"threads": 1})]
+        with pytest.raises(DatasetError, match="differs from the data"):
+            check_datasets_on("ray", seed_1, tmp_path / "bench")
     finally:
         ray.shutdown()
     assert [r["cell"]["method"] for r in results] == ["doctor", "mtm"]

@@ -23,7 +23,8 @@ import os
 import platform
 import textwrap
 import time
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
+from contextlib import contextmanager, nullcontext
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, Literal
@@ -308,7 +309,8 @@ def check_datasets(cells: Sequence[Cell], out: Path) -> None:
     """Refuse a sweep whose data differ from the data ``out``'s finished cells of the
     same task were trained on (e.g. a dataset rebuilt on another machine, or replaced):
     its rows would average seeds over different datasets. Each task's data are loaded
-    once, and only when some of its cells are still to run and others are finished."""
+    once, and only when some of its cells are still to run and others are finished.
+    A sweep runs it through :func:`check_datasets_on`, where its cells run."""
     from doctor_rl.data.loaders import load as load_dataset
 
     paths = sorted((out / "cells").glob("*.json"))
@@ -329,6 +331,48 @@ def check_datasets(cells: Sequence[Cell], out: Path) -> None:
                 "folder",
                 field="content_hash",
             )
+
+
+@contextmanager
+def _ray_session(address: str | None, progress: bool) -> Iterator[Any]:
+    """Ray, started (and stopped at the end) here unless the caller already has it."""
+    try:
+        import ray
+    except ImportError as exc:
+        raise ImportError("--executor ray needs `pip install doctor-rl[ray]`") from exc
+    started_here = not ray.is_initialized()
+    if started_here:
+        ray.init(address=address, include_dashboard=False, log_to_driver=progress)
+    try:
+        yield ray
+    finally:
+        if started_here:
+            ray.shutdown()
+
+
+def _executor_session(executor: Executor, address: str | None, progress: bool) -> Any:
+    if executor == "local":
+        return nullcontext()
+    if executor != "ray":
+        raise ValueError(f"executor must be local or ray, got {executor!r}")
+    return _ray_session(address, progress)
+
+
+def check_datasets_on(
+    executor: Executor, cells: Sequence[Cell], out: Path, address: str | None = None
+) -> None:
+    """:func:`check_datasets` where the cells will run: in this process (``local``) or
+    in one Ray task on the cluster, whose workers hold the datasets — the machine that
+    drives a Ray sweep need not. A refusal raises the same DatasetError either way."""
+    if executor == "local":
+        check_datasets(cells, out)
+        return
+    with _ray_session(address, False) as ray:
+        check = ray.remote(check_datasets).options(num_cpus=1)
+        try:
+            ray.get(check.remote(cells, out.resolve()))
+        except ray.exceptions.RayTaskError as exc:
+            raise exc.cause from None
 
 
 def run_cells(
@@ -358,16 +402,7 @@ def run_cells(
                 print(f"[{index + 1}/{len(cells)}] {cells[index].name}: waiting", flush=True)
             results[index] = run_cell(cells[index], out, progress=progress)
         return [results[index] for index in range(len(cells))]
-    if executor != "ray":
-        raise ValueError(f"executor must be local or ray, got {executor!r}")
-    try:
-        import ray
-    except ImportError as exc:
-        raise ImportError("--executor ray needs `pip install doctor-rl[ray]`") from exc
-    started_here = not ray.is_initialized()
-    if started_here:
-        ray.init(address=address, include_dashboard=False, log_to_driver=progress)
-    try:
+    with _executor_session(executor, address, progress) as ray:
         remote = ray.remote(run_cell)
         tasks = []
         for cell in cells:
@@ -375,9 +410,6 @@ def run_cells(
             task = remote.options(num_cpus=1, num_gpus=gpus)
             tasks.append(task.remote(cell, out.resolve(), False))
         gathered: list[dict[str, Any]] = ray.get(tasks)
-    finally:
-        if started_here:
-            ray.shutdown()
     return gathered
 
 
@@ -408,7 +440,19 @@ def run_benchmark(
         overrides=dict(overrides),
     )
     out.mkdir(parents=True, exist_ok=True)
-    check_datasets(cells, out)
+    with _executor_session(executor, address, progress):  # one Ray session for both
+        check_datasets_on(executor, cells, out, address)  # before anything is recorded or trained
+        return _run_recorded(cells, out, executor, address, progress, command)
+
+
+def _run_recorded(
+    cells: Sequence[Cell],
+    out: Path,
+    executor: Executor,
+    address: str | None,
+    progress: bool,
+    command: str,
+) -> dict[str, Any]:
     started = time.perf_counter()
     # The command is recorded when it starts (wall_s None until it finishes), so a
     # sweep that is stopped on the way still says what ran.
