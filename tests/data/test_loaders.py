@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import pickle
 from collections.abc import Callable
 from pathlib import Path
 
@@ -56,6 +57,18 @@ def test_missing_minari_dataset_says_how_to_get_it(minari_root: Path) -> None:
         load_minari("D4RL/pointmaze/umaze-v2")
     with pytest.raises(DatasetNotFoundError, match="doctor-rl data build maze2d-umaze"):
         load("maze2d-umaze")
+
+
+def test_dataset_errors_survive_pickling() -> None:
+    """Ray sends an error raised in a worker to the driver pickled: it must arrive as the
+    same class with the same fields and text (``--executor ray``'s dataset check)."""
+    for error in (
+        DatasetError("a.hdf5", "not finite", field="rewards", index=7),
+        DatasetNotFoundError("maze2d-umaze", "run `doctor-rl data build maze2d-umaze`"),
+    ):
+        back = pickle.loads(pickle.dumps(error))
+        assert type(back) is type(error) and str(back) == str(error)
+        assert (back.source, back.field, back.index) == (error.source, error.field, error.index)
 
 
 # ---------------------------------------------------------------- bad HDF5 files

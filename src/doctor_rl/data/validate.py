@@ -34,6 +34,11 @@ class DatasetError(Exception):
         location = f" [{', '.join(where)}]" if where else ""
         super().__init__(f"{source}{location}: {message}")
 
+    def __reduce__(self) -> tuple[Any, ...]:
+        # Pickled with its own fields (Exception's default re-calls __init__ with the
+        # formatted text only): a refusal raised in a Ray worker reaches the driver.
+        return (type(self), (self.source, self.message, self.field, self.index))
+
 
 class DatasetNotFoundError(DatasetError):
     """The dataset is not on this machine; the message says how to get it."""
