@@ -367,7 +367,7 @@ def check_datasets_on(
     if executor == "local":
         check_datasets(cells, out)
         return
-    with _ray_session(address, False) as ray:
+    with _executor_session(executor, address, False) as ray:  # refuses an unknown executor
         check = ray.remote(check_datasets).options(num_cpus=1)
         try:
             ray.get(check.remote(cells, out.resolve()))
