@@ -121,3 +121,9 @@ def test_alignment_experiment_end_to_end(minari_root: Path, tmp_path: Path) -> N
         again.exit_code == 0
         and json.loads((out / "alignment.json").read_text())["records"] == summary["records"]
     )
+    doctor_only = [*args[:5], "doctor", *args[6:]]
+    control = runner.invoke(app, [*doctor_only, "--mode", "offset", "--offset", "3"])
+    assert control.exit_code == 0, control.output
+    assert "closest to R +3 (ignores q)" in (out / "alignment.md").read_text()
+    evals = sorted(p.name for p in (out / "runs" / "doctor-top0-s0" / "eval").iterdir())
+    assert sum("_offset+3_" in name for name in evals) == 2, evals  # one cache per target

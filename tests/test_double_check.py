@@ -68,6 +68,36 @@ def test_random_mode_ignores_q_and_picks_every_candidate(agent: Agent) -> None:
     assert (counts > 0).all(), counts  # 80 draws from 4: each index appears
 
 
+@pytest.mark.parametrize("offset", [-1.5, 0.0, 1.5])
+def test_offset_mode_takes_the_candidate_asked_for_target_plus_offset(
+    agent: Agent, offset: float
+) -> None:
+    """The constant-bias control: the candidate whose return is closest to R + c, not q's."""
+    target = 5.0
+    policy = agent.batched_policy(
+        np.full(3, target),
+        DoubleCheckConfig(
+            num_candidates=32, mode="offset", return_window=2.0, target_offset=offset
+        ),
+        seed=3,
+    )
+    env = make_env(agent.task)
+    obs = np.stack([env.reset(seed=i)[0] for i in range(3)])
+    for _ in range(3):
+        wanted = policy.current_targets + offset
+        actions = policy.act(obs)
+        returns, chosen = policy.last_candidates["returns"], policy.last_candidates["chosen"]
+        np.testing.assert_array_equal(chosen, np.abs(returns - wanted[:, None]).argmin(1))
+        np.testing.assert_array_equal(
+            actions, policy.last_candidates["actions"][np.arange(3), chosen]
+        )
+        picked = returns[np.arange(3), chosen]
+        assert np.all(np.abs(picked - wanted) < 0.5), picked  # 32 draws in ±2
+        policy.observe(np.array([0.0, 1.0, 2.0]))  # three different next targets
+    with pytest.raises(ValueError, match="only used by mode 'offset'"):
+        DoubleCheckConfig(mode="alignment", target_offset=1.0)
+
+
 def test_target_update_and_sliding_window(agent: Agent) -> None:
     gamma = agent.config.discount
     policy = agent.policy(target_return=10.0, num_candidates=4)

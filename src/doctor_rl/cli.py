@@ -31,7 +31,7 @@ F = TypeVar("F", bound=Callable[..., Any])
 EXIT_BAD_INPUT = 2
 # The double check's selection rules an evaluation may ask for (boltzmann is the
 # online explorer's, set by `finetune --explore`).
-EVAL_MODES = ("alignment", "max", "random")
+EVAL_MODES = ("alignment", "max", "random", "offset")
 
 
 def _clean_errors(func: F) -> F:
@@ -311,9 +311,13 @@ def eval_command(
     mode: Annotated[
         str,
         typer.Option(
-            help="alignment (argmin |q − R|), max (argmax q) or random (uniform: the control)."
+            help="alignment (argmin |q − R|), max (argmax q), random (uniform: a control) or "
+            "offset (the candidate asked for closest to R + --offset: a control)."
         ),
     ] = "alignment",
+    offset: Annotated[
+        float, typer.Option(help="With --mode offset: c in R + c, in return units.")
+    ] = 0.0,
     return_window: Annotated[
         float | None, typer.Option(help="δ; default 5% of the data's max return.")
     ] = None,
@@ -333,7 +337,12 @@ def eval_command(
         raise ValueError(f"--mode must be one of {', '.join(EVAL_MODES)}, got {mode!r}")
     agent = load(run)
     target = agent.resolve_target(target_return, target_score)
-    check = DoubleCheckConfig(num_candidates=num_candidates, mode=mode, return_window=return_window)  # type: ignore[arg-type]
+    check = DoubleCheckConfig(
+        num_candidates=num_candidates,
+        mode=mode,  # type: ignore[arg-type]
+        return_window=return_window,
+        target_offset=offset,
+    )
     result = evaluate(
         agent, target, episodes=episodes, seed=seed, double_check=check, progress=not quiet
     )
@@ -424,8 +433,14 @@ def experiment_alignment(
     ] = None,
     mode: Annotated[
         str,
-        typer.Option(help="Doctor's selection: alignment | max | random (uniform, ignores q)."),
+        typer.Option(
+            help="Doctor's selection: alignment | max | random (uniform, ignores q) | offset "
+            "(the candidate asked for closest to R + --offset, ignores q)."
+        ),
     ] = "alignment",
+    offset: Annotated[
+        float, typer.Option(help="With --mode offset: c in R + c, in return units.")
+    ] = 0.0,
     candidate_history: Annotated[
         str,
         typer.Option(
@@ -511,6 +526,7 @@ def experiment_alignment(
         num_candidates=[int(v) for v in _floats(num_candidates) or [64]],
         return_window_fraction=return_window_fraction,
         selection_mode=mode,  # type: ignore[arg-type]
+        target_offset=offset,
         candidate_history=candidate_history,  # type: ignore[arg-type]
         bf16=bf16,
         episodes=episodes,

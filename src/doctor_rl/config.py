@@ -19,7 +19,7 @@ from doctor_rl.tasks import Family, get_task
 Method = Literal["doctor", "mtm", "dt"]
 ValueDesign = Literal["causal", "paper", "iql"]
 ValueEnd = Literal["episode", "termination"]
-SelectionMode = Literal["alignment", "max", "boltzmann", "random"]
+SelectionMode = Literal["alignment", "max", "boltzmann", "random", "offset"]
 CandidateHistory = Literal["current", "shifted"]  # see DoubleCheckConfig.candidate_history
 
 # Paper D.2: context length and expectile per task family.

@@ -6,7 +6,9 @@ return token, get N candidate actions from one reconstruction pass and their q
 from the value head, execute ``argmin_i |q_i − R_t|`` (Eq. 8, ``alignment``) or
 ``argmax_i q_i`` (``max``, what the released code runs), or draw ``i`` with
 probability ``∝ exp(β q_i)`` (``boltzmann``, Eq. 9: online exploration, q on the
-normalised value scale), then update the target ``R_{t+1} = (R_t − r_t) / γ``.
+normalised value scale) — or, as controls that ignore q, a uniform draw
+(``random``) or the candidate asked for closest to ``R_t + c`` (``offset``) — then
+update the target ``R_{t+1} = (R_t − r_t) / γ``.
 
 All candidates of all environments go through the model as one batch. The
 current step sits at window position ``p = min(t, K − 1)``; early in an episode
@@ -34,7 +36,10 @@ class DoubleCheckConfig:
     return_window_fraction: float = 0.05  # paper: δ = 5% of the dataset's max return
     mode: SelectionMode = "alignment"  # argmin |q − R| (paper), argmax q (released code), or
     # boltzmann: draw i ∝ exp(β q_i / return scale) (Eq. 9, the online explorer), or
-    # random: draw i uniformly, ignoring q (the control: what the candidates alone do)
+    # random: draw i uniformly, ignoring q (the control: what the candidates alone do), or
+    # offset: the candidate asked for closest to R_t + target_offset, ignoring q (the
+    # control for a constant bias: does q's choice know more than "ask for a bit more"?)
+    target_offset: float = 0.0  # return units; used by mode "offset" only
     beta: float = 100.0  # β of the Boltzmann selection, on the normalised value scale (paper)
     values: bool = True  # compute q (False: MTM, which has no value head; needs N = 1)
     # what a candidate's return changes in its window: "current" (only the current
@@ -51,6 +56,8 @@ class DoubleCheckConfig:
     def __post_init__(self) -> None:
         if not self.values and self.num_candidates != 1:
             raise ValueError("without values (MTM) there is nothing to choose by: use N = 1")
+        if self.target_offset != 0 and self.mode != "offset":
+            raise ValueError(f"target_offset is only used by mode 'offset', not {self.mode!r}")
 
     def delta(self, normalization: Normalization) -> float:
         if self.return_window is not None:
@@ -273,6 +280,9 @@ class BatchedDoctorPolicy(ReturnConditionedHistory):
             chosen = boltzmann_choice(q / self.norm.return_scale, self.config.beta, self.rng)
         elif self.config.mode == "random":
             chosen = self.rng.integers(n, size=e)
+        elif self.config.mode == "offset":
+            wanted = target[:, None] + self.config.target_offset
+            chosen = np.abs(candidates - wanted).argmin(axis=1)
         else:
             chosen = q.argmax(axis=1)
         all_actions = candidate_actions.view(e, n, -1).cpu().numpy()

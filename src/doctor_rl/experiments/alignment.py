@@ -48,6 +48,7 @@ def run_alignment(
     num_candidates: Sequence[int] = (64,),
     return_window_fraction: float = 0.05,
     selection_mode: SelectionMode = "alignment",
+    target_offset: float = 0.0,
     candidate_history: CandidateHistory = "current",
     bf16: bool = False,
     episodes: int = 10,
@@ -101,6 +102,7 @@ def run_alignment(
                         num_candidates=n,
                         return_window_fraction=return_window_fraction,
                         mode=selection_mode,
+                        target_offset=target_offset,
                         candidate_history=candidate_history,
                         bf16=bf16,
                     )
@@ -109,6 +111,8 @@ def run_alignment(
                     cache_tag = f"_delta{return_window_fraction:g}" if n > 1 else ""
                     if n > 1 and selection_mode != "alignment":
                         cache_tag += f"_{selection_mode}"
+                    if n > 1 and selection_mode == "offset":
+                        cache_tag += f"{target_offset:+g}"
                     if n > 1 and candidate_history != "current":
                         cache_tag += f"_{candidate_history}"
                     if not bf16:
@@ -184,6 +188,7 @@ def run_alignment(
         "num_candidates": list(num_candidates),
         "return_window_fraction": return_window_fraction,
         "selection_mode": selection_mode,
+        "target_offset": target_offset,
         "candidate_history": candidate_history,
         "bf16": bf16,
         "base_dataset_hash": base.content_hash(),
@@ -212,6 +217,18 @@ def _fmt(value: float) -> str:
     return "–" if np.isnan(value) else f"{value:.3f}"
 
 
+def _choice(summary: dict[str, Any]) -> str:
+    mode = str(summary.get("selection_mode", "alignment"))
+    names = {
+        "alignment": "argmin |q − R|",
+        "max": "argmax q",
+        "random": "uniform (ignores q)",
+        "offset": f"the candidate asked for closest to R {summary.get('target_offset', 0.0):+g} "
+        "(ignores q)",
+    }
+    return names.get(mode, mode)
+
+
 def format_report(summary: dict[str, Any]) -> str:
     lines = [
         f"# Return alignment on {summary['task']}",
@@ -220,6 +237,7 @@ def format_report(summary: dict[str, Any]) -> str:
         f"Preset {summary['preset']}, γ = {summary['discount']}, seeds {summary['seeds']}, "
         f"{summary['episodes']} episodes per target, "
         f"δ = {summary.get('return_window_fraction', 0.05):g} × data max (Doctor), "
+        f"Doctor's choice: {_choice(summary)}, "
         f"candidate windows: {summary.get('candidate_history', 'current')} return tokens, "
         f"inference in {'bf16' if summary.get('bf16', True) else 'fp32'}, "
         f"code {summary['code_version']}, "
