@@ -271,6 +271,14 @@ def test_cli_train_and_eval(minari_root: Path, tmp_path: Path) -> None:
     assert "achieved" in evaluated.output and json.loads(out.read_text())["episodes"] == 2
     bad = runner.invoke(app, ["eval", str(tmp_path / "nothing"), "--target-return", "1"])
     assert bad.exit_code == 2
+    control = ["eval", str(run), "--target-return", "4", "--episodes", "1", "--quiet"]
+    control += ["--num-candidates", "3", "--mode", "offset"]
+    for offset in ("2", "-2"):
+        assert runner.invoke(app, [*control, "--offset", offset]).exit_code == 0
+    names = {p.name for p in (run / "eval").iterdir()}
+    assert {"target_4_seed0_N3_offset+2.json", "target_4_seed0_N3_offset-2.json"} <= names
+    misused = runner.invoke(app, [*control[:-2], "--offset", "2"])  # mode alignment
+    assert misused.exit_code == 2 and "only used by mode 'offset'" in misused.output
 
 
 def test_quickstart_writes_table_and_plot(minari_root: Path, tmp_path: Path) -> None:
