@@ -351,7 +351,7 @@ def eval_command(
         if out
         else agent.run_dir
         / "eval"
-        / f"target_{target:g}_seed{seed}_N{num_candidates}_{mode}{_offset_tag(mode, offset)}.json"
+        / f"target_{target:g}_seed{seed}_N{num_candidates}_{check.selection_tag()}.json"
     )
     result.save(path)
     typer.echo(
@@ -389,11 +389,6 @@ def quickstart(
     )
     typer.echo(format_table(summary))
     typer.echo(f"wrote {Path(out) / 'quickstart.png'} and {Path(out) / 'quickstart.json'}")
-
-
-def _offset_tag(mode: str, offset: float) -> str:
-    """The offset in a result's file name, so that two offsets do not share one file."""
-    return f"{offset:+g}" if mode == "offset" else ""
 
 
 def _floats(text: str | None) -> list[float] | None:

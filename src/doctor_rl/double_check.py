@@ -59,6 +59,10 @@ class DoubleCheckConfig:
         if self.target_offset != 0 and self.mode != "offset":
             raise ValueError(f"target_offset is only used by mode 'offset', not {self.mode!r}")
 
+    def selection_tag(self) -> str:
+        """The selection rule as result files name it: the mode, and the offset with it."""
+        return f"offset{self.target_offset:+g}" if self.mode == "offset" else self.mode
+
     def delta(self, normalization: Normalization) -> float:
         if self.return_window is not None:
             return self.return_window

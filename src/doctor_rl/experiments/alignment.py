@@ -110,9 +110,7 @@ def run_alignment(
                     # cache by them then.
                     cache_tag = f"_delta{return_window_fraction:g}" if n > 1 else ""
                     if n > 1 and selection_mode != "alignment":
-                        cache_tag += f"_{selection_mode}"
-                    if n > 1 and selection_mode == "offset":
-                        cache_tag += f"{target_offset:+g}"
+                        cache_tag += f"_{check.selection_tag()}"
                     if n > 1 and candidate_history != "current":
                         cache_tag += f"_{candidate_history}"
                     if not bf16:
