@@ -59,7 +59,7 @@ def main() -> None:
             continue
         dataset = synthetic(task)
         for bf16 in (False, True):
-            config = preset(name, task=task, bf16=bf16, inference_mask_prob=1.0)
+            config = preset(name, task=task, bf16=bf16)
             trainer = Trainer(config, Path("/nonexistent"), dataset=dataset, progress=False)
             trainer.train_step()
             with MatmulShapes() as recorder:

@@ -40,7 +40,7 @@ def test_baseline_trains_loads_and_evaluates(
     method: str, tiny_maze: EpisodeDataset, tmp_path: Path
 ) -> None:
     config = preset("tiny", method=method)  # type: ignore[arg-type]
-    assert config.method == method and (config.discount == 1.0) == (method == "dt")
+    assert config.method == method and config.discount == 1.0  # one γ for every method
     Trainer(config, tmp_path / method, dataset=tiny_maze, progress=False).train()
     agent = doctor_rl.load(tmp_path / method)
     policy = agent.batched_policy(np.full(2, 3.0))

@@ -212,9 +212,14 @@ def test_evaluate_records_everything(agent: Agent, tmp_path: Path) -> None:
         "reference",
         "double_check",
         "discounted_returns",
+        "return_token",
     ):
         assert key in payload, key
     assert payload["dataset"]["content_hash"] == agent.dataset_record["content_hash"]
+    token = payload["return_token"]
+    assert token["discount"] == agent.config.discount == 1.0 and token["bounded"]
+    assert token["low"] == agent.normalization.return_token_min
+    assert token["high"] == agent.normalization.return_token_max
     again = evaluate(
         agent, 3.0, episodes=2, seed=4, double_check=DoubleCheckConfig(num_candidates=3)
     )

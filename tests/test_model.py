@@ -8,7 +8,16 @@ import torch
 
 from doctor_rl.config import ModelConfig
 from doctor_rl.doctor import Doctor
-from doctor_rl.model import ACTION, RETURN, STATE, inference_view, sample_training_mask, token_index
+from doctor_rl.model import (
+    ACTION,
+    RETURN,
+    STATE,
+    autoregressive_view,
+    inference_view,
+    random_keep,
+    sample_training_mask,
+    token_index,
+)
 
 K, OBS, ACT = 6, 4, 2
 
@@ -60,14 +69,62 @@ def test_inference_view() -> None:
         assert (token_index(t, ACTION) in visible) == (t < 2)
 
 
-def test_training_masks() -> None:
+def test_training_masks_are_valid_views() -> None:
     rng = np.random.default_rng(0)
-    ratios = (0.6, 0.9, 1.0)
-    for _ in range(200):
-        visible = sample_training_mask(rng, K, ratios, 0.5)
-        assert visible.size >= 1 and np.all(np.diff(visible) > 0) and visible.max() < 3 * K
-    only_full = [sample_training_mask(rng, K, (1.0,), 0.0).size for _ in range(20)]
-    assert only_full == [1] * 20
+    for weights in ((0.0, 0.0, 1.0), (0.2, 0.1, 0.7), (1.0, 0.0, 0.0)):
+        for _ in range(200):
+            visible = sample_training_mask(rng, K, (0.6, 0.9, 1.0), weights)
+            assert visible.size >= 1 and np.all(np.diff(visible) > 0) and visible.max() < 3 * K
+
+
+@pytest.mark.parametrize("ratio", [0.5, 0.6, 0.85, 1.0])
+def test_keep_fraction_matches_the_ratio(ratio: float) -> None:
+    """A ratio is the share of tokens KEPT (MTM), not the share masked."""
+    rng = np.random.default_rng(1)
+    for context in (4, 10, 12):
+        kept = [random_keep(rng, context, ratio).sum() for _ in range(50)]
+        assert set(kept) == {int(context * ratio)}
+    # Through AUTO_MASK: before the cut at p, each modality keeps int(K · r) of K.
+    full = np.ones((3, 10), dtype=bool)
+    assert autoregressive_view(full, "actions", 10).size == 30
+    for _ in range(100):
+        keep = np.stack([random_keep(rng, 10, ratio) for _ in range(3)])
+        assert autoregressive_view(keep, "actions", 10).size == 3 * int(10 * ratio)
+
+
+@pytest.mark.parametrize("position", range(K))
+def test_auto_mask_at_full_keep_is_the_inference_view(position: int) -> None:
+    """With ratio 1.0 and the "actions" mode, the training view at p is what the policy
+    sees when it acts at window position p."""
+    full = np.ones((3, K), dtype=bool)
+    np.testing.assert_array_equal(
+        autoregressive_view(full, "actions", position), inference_view(K, position)
+    )
+    # the other modes also hide the return ("returns") or the state too ("states") at p
+    returns_mode = set(autoregressive_view(full, "returns", position).tolist())
+    assert returns_mode == set(inference_view(K, position).tolist()) - {
+        token_index(position, RETURN)
+    }
+    states_mode = set(autoregressive_view(full, "states", position).tolist())
+    assert states_mode == returns_mode - {token_index(position, STATE)}
+
+
+def test_released_default_trains_the_inference_view_at_every_position() -> None:
+    """Mode weights (0, 0, 1) and keep ratio 1.0: every batch is the inference view at a
+    uniformly drawn position (the old scheme trained it in about one batch in eight)."""
+    rng = np.random.default_rng(2)
+    views = [tuple(sample_training_mask(rng, K, (1.0,), (0.0, 0.0, 1.0))) for _ in range(600)]
+    expected = {tuple(inference_view(K, p)) for p in range(K)}
+    assert set(views) == expected
+    counts = np.array([views.count(v) for v in expected])
+    assert counts.min() > 600 / K * 0.7
+
+
+def test_bad_mask_settings_are_refused() -> None:
+    with pytest.raises(ValueError, match="mask mode must be one of"):
+        autoregressive_view(np.ones((3, K), dtype=bool), "rewards", 1)
+    with pytest.raises(ValueError, match="no visible token"):
+        sample_training_mask(np.random.default_rng(0), 4, (0.2,), (1.0, 0.0, 0.0), max_tries=50)
 
 
 def _values(

@@ -13,7 +13,9 @@ from safetensors.torch import load_file
 
 from doctor_rl.config import TrainConfig, preset
 from doctor_rl.data.dataset import EpisodeDataset
-from doctor_rl.train import Trainer, learning_rate
+from doctor_rl.doctor import Doctor, joint_loss
+from doctor_rl.model import inference_view
+from doctor_rl.train import Trainer, batch_to_tensors, learning_rate
 
 
 def _trainer(dataset: EpisodeDataset, run: Path, **overrides: object) -> Trainer:
@@ -28,7 +30,6 @@ def test_losses_fall(tiny_maze: EpisodeDataset, tmp_path: Path) -> None:
         warmup_steps=5,
         lr=1e-3,
         batch_size=16,
-        inference_mask_prob=1.0,
     )
     losses = [trainer.train_step() for _ in range(150)]
 
@@ -144,3 +145,74 @@ def test_presets() -> None:
     with pytest.raises(ValueError):
         preset("huge")
     assert TrainConfig.from_dict(paper.to_dict()) == paper
+
+
+def test_ema_target_runs_in_eval_mode(tiny_maze: EpisodeDataset, tmp_path: Path) -> None:
+    """The bootstrap pass draws no dropout: the target is in eval mode, before and after
+    training steps, and two of its passes over one batch agree exactly (tiny: dropout 0.1)."""
+    trainer = _trainer(tiny_maze, tmp_path / "run")
+    assert trainer.config.model.dropout > 0
+    assert trainer.target is not None
+    for _ in range(2):
+        trainer.train_step()
+        assert trainer.model.training
+        assert not any(m.training for m in trainer.target.modules())
+    batch = batch_to_tensors(trainer.sampler.sample(8), trainer.normalization)
+    with torch.no_grad():
+        args = (batch["states"], batch["actions"], batch["timesteps"])
+        first = trainer.target.value_inputs(None, *args)
+        second = trainer.target.value_inputs(None, *args)
+    torch.testing.assert_close(first, second, rtol=0, atol=0)
+
+
+@pytest.mark.parametrize("recon_loss", ["all", "masked"])
+def test_reconstruction_counts_every_valid_token_by_default(
+    tiny_maze: EpisodeDataset, tmp_path: Path, recon_loss: str
+) -> None:
+    """MTM's loss: the MSE over all valid tokens, visible ones included; "masked" keeps
+    the masked ones only. Checked against a by-hand computation on one batch."""
+    trainer = _trainer(tiny_maze, tmp_path / recon_loss, recon_loss=recon_loss)
+    assert trainer.target is not None
+    assert preset("tiny").recon_loss == "all"
+    batch = batch_to_tensors(trainer.sampler.sample(16), trainer.normalization)
+    context = trainer.context
+    visible = torch.from_numpy(inference_view(context, 2))
+    model = trainer.model
+    assert isinstance(model, Doctor)
+    model.eval()
+    with torch.no_grad():
+        losses = joint_loss(model, trainer.target, batch, visible, trainer.config, 0.7)
+        recon = model.transformer(
+            batch["returns_to_go"], batch["states"], batch["actions"], batch["timesteps"], visible
+        )
+    counted = torch.ones(context, 3)
+    if recon_loss == "masked":
+        counted.view(-1)[visible] = 0.0
+    weight = batch["mask"].float()[:, :, None] * counted  # (B, K, modality)
+    error = (recon["states"] - batch["states"]).square().mean(-1)
+    expected = (error * weight[:, :, 1]).sum() / weight[:, :, 1].sum()
+    torch.testing.assert_close(losses["recon_state"], expected)
+    # the visible states are reconstructed well but not perfectly: they count for "all"
+    visible_states = weight[:, :3, 1].sum()
+    assert (visible_states > 0) == (recon_loss == "all")
+
+
+def test_config_checks_mask_settings_and_refuses_retired_fields() -> None:
+    with pytest.raises(ValueError, match="keep ratios in"):
+        preset("tiny", mask_ratios=(0.0, 0.5))
+    with pytest.raises(ValueError, match="mask_mode_weights"):
+        preset("tiny", mask_mode_weights=(0.5, 0.5))
+    with pytest.raises(ValueError, match="recon_loss must be"):
+        preset("tiny", recon_loss="visible")
+    old = preset("tiny").to_dict() | {"inference_mask_prob": 0.5}
+    with pytest.raises(ValueError, match=r"inference_mask_prob.*older doctor-rl"):
+        TrainConfig.from_dict(old)
+    config = preset("tiny", mask_mode_weights=(0.2, 0.1, 0.7))
+    assert TrainConfig.from_dict(json.loads(json.dumps(config.to_dict()))) == config
+
+
+def test_every_method_shares_one_discount() -> None:
+    """Same token and γ for every method (METHOD.md §2): γ = 1 unless overridden."""
+    for name in ("paper", "cpu", "tiny"):
+        assert {preset(name, method=m).discount for m in ("doctor", "mtm", "dt")} == {1.0}
+    assert {preset("cpu", method=m, discount=0.99).discount for m in ("doctor", "dt")} == {0.99}

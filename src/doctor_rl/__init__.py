@@ -6,7 +6,7 @@ libraries are imported by the modules that use them.
 
 from typing import Any
 
-__version__ = "0.1.0"
+__version__ = "0.2.0"
 
 __all__ = ["__version__", "load"]
 

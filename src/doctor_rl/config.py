@@ -21,6 +21,13 @@ ValueDesign = Literal["causal", "paper", "iql"]
 ValueEnd = Literal["episode", "termination"]
 SelectionMode = Literal["alignment", "max", "boltzmann", "random", "offset"]
 CandidateHistory = Literal["current", "shifted"]  # see DoubleCheckConfig.candidate_history
+ReconLoss = Literal["all", "masked"]
+
+# Fields older versions wrote to config.json, with why they went (a clear refusal on load).
+RETIRED_FIELDS = {
+    "inference_mask_prob": "masking is MTM's AUTO_MASK on every batch since 0.2 "
+    "(mask_ratios are keep ratios, mask_mode_weights the modes)",
+}
 
 # Paper D.2: context length and expectile per task family.
 CONTEXT_BY_FAMILY: dict[Family, int] = {"locomotion": 4, "maze2d": 10, "adroit": 12}
@@ -55,24 +62,33 @@ class TrainConfig:
     value_lr: float = 1e-4  # Adam learning rate of the Q head (paper: 1e-4)
     value_weight_decay: float = 5e-4  # Adam weight decay of the Q head (paper: 5e-4)
     grad_clip: float = 1.0  # global gradient-norm clip
-    discount: float = (
-        0.99  # γ of the TD target, the return tokens and the target update (paper: 0.99)
-    )
+    # γ of the return tokens, the target update R ← (R − r)/γ and the TD target, one value
+    # for every method (paper: 0.99). 1.0 (DT's R ← R − r): an error in the token stays
+    # additive instead of growing by 1/γ a step (docs/method.md, "The return token").
+    discount: float = 1.0
     expectile: float | None = None  # ν of Eq. 5; None: paper per family (0.7 / 0.9 / 0.8)
     td_weight: float = 1.0  # weight of the TD loss in Eq. 6
     target_ema: float = 0.005  # Polyak rate of the EMA target used for the bootstrap
     value_design: ValueDesign = "causal"  # see doctor_rl.value (METHOD.md §4)
     # Where q's target is the reward alone: "episode" = every episode end of the data
     # (the return token stops there too), "termination" = only true terminations.
-    value_end: ValueEnd = "termination"
+    # "episode" by default: the return token is the return to the end of the data's
+    # episode, so q must be too (at γ = 1 a truncated episode has no other anchor).
+    value_end: ValueEnd = "episode"
     # Lower-bound the TD target by the data's return-to-go (Monte-Carlo floor, as in
     # MCAC, Wilcox et al. 2022): anchors q to returns the data shows are reachable.
     value_mc_floor: bool = False
     # n of the n-step TD target inside the window (1: Eq. 5 as written; the released
     # code uses n-step targets): longer chains carry the return further per update.
     td_steps: int = 1
-    mask_ratios: tuple[float, ...] = (0.6, 0.7, 0.8, 0.85, 0.9, 0.95, 1.0)  # paper D.1
-    inference_mask_prob: float = 0.5  # share of batches masked like inference (MTM's AUTO_MASK)
+    # Share of each modality's tokens KEPT visible before AUTO_MASK cuts the future, one
+    # drawn per modality and batch (paper D.1, "similar to Wu et al. 2023a"; 1.0 keeps all).
+    mask_ratios: tuple[float, ...] = (0.6, 0.7, 0.8, 0.85, 0.9, 0.95, 1.0)
+    # AUTO_MASK's mode weights (states, returns, actions): the modality from which position
+    # p on is masked. Released code: (0, 0, 1); MTM's own config: (0.2, 0.1, 0.7).
+    mask_mode_weights: tuple[float, float, float] = (0.0, 0.0, 1.0)
+    # Reconstruction loss over "all" valid tokens (MTM) or only the "masked" ones.
+    recon_loss: ReconLoss = "all"
     state_std_floor: float = 1e-3  # lower bound on the state std used for z-scoring
     bf16: bool = True  # bf16 autocast on CPU (1.5–2× faster at width 512 here)
     threads: int | None = None  # torch threads; None: torch's default
@@ -82,6 +98,25 @@ class TrainConfig:
     log_every: int = 50  # steps between CSV / TensorBoard rows
     tensorboard: bool = False  # also write TensorBoard logs (needs the tensorboard extra)
     model: ModelConfig = field(default_factory=ModelConfig)
+
+    def __post_init__(self) -> None:
+        """The fields this version added or changed the meaning of are checked here, where
+        the config is built, with the allowed values in the error."""
+        ratios = tuple(self.mask_ratios)
+        if not ratios or not all(0.0 < float(r) <= 1.0 for r in ratios):
+            raise ValueError(
+                f"mask_ratios must be keep ratios in (0, 1] (1.0 keeps every token), got {ratios}"
+            )
+        weights = tuple(self.mask_mode_weights)
+        if len(weights) != 3 or min(weights) < 0 or sum(weights) <= 0:
+            raise ValueError(
+                "mask_mode_weights must be three non-negative weights of the modes (states, "
+                f"returns, actions) with a positive sum, got {weights}"
+            )
+        if self.recon_loss not in ("all", "masked"):
+            raise ValueError(f"recon_loss must be 'all' or 'masked', got {self.recon_loss!r}")
+        if not 0.0 < self.discount <= 1.0:
+            raise ValueError(f"discount must be in (0, 1], got {self.discount}")
 
     def resolved_context(self) -> int:
         return self.context or CONTEXT_BY_FAMILY[get_task(self.task).family]
@@ -96,9 +131,15 @@ class TrainConfig:
     def from_dict(cls, data: dict[str, Any]) -> TrainConfig:
         data = dict(data)
         model = ModelConfig(**data.pop("model", {}))
-        for key in ("betas", "mask_ratios"):
+        for key in ("betas", "mask_ratios", "mask_mode_weights"):
             if key in data:
                 data[key] = tuple(data[key])
+        retired = sorted(set(data) & set(RETIRED_FIELDS))
+        if retired:
+            raise ValueError(
+                f"config field '{retired[0]}' is from an older doctor-rl "
+                f"({RETIRED_FIELDS[retired[0]]}); retrain the run with this version"
+            )
         known = {f.name for f in dataclasses.fields(cls)}
         unknown = set(data) - known
         if unknown:
@@ -121,7 +162,7 @@ def preset(
 
     ``method="dt"``: Decision Transformer's own defaults at ``paper`` (Chen et al.
     2021: width 128, 3 blocks, 1 head, dropout 0.1, batch 64, lr 1e-4, weight decay
-    1e-4, 10k warmup, 100k steps, K = 20, undiscounted returns); at ``cpu`` / ``tiny``
+    1e-4, 10k warmup, 100k steps, K = 20); at ``cpu`` / ``tiny``
     the same sizes and budgets as Doctor's, so the comparison is like for like.
     ``method="mtm"``: Doctor's presets (the TD loss is simply off).
     """
@@ -135,7 +176,6 @@ def preset(
             lr=1e-4,
             weight_decay=1e-4,
             warmup_steps=10_000,
-            discount=1.0,
             bf16=False,
             model=ModelConfig(width=128, encoder_layers=2, decoder_layers=1, heads=1),
         )
@@ -172,8 +212,6 @@ def preset(
     else:
         raise ValueError(f"unknown preset '{name}' (paper, cpu, tiny)")
     config.method = method
-    if method == "dt":
-        config.discount = 1.0
     return _apply(config, overrides)
 
 

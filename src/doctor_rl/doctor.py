@@ -33,11 +33,17 @@ class Normalization:
     # Longest episode of the data, minus one: later timesteps were never trained, so
     # inference clamps to it (an unseen timestep embedding would be noise).
     max_timestep: int = 1000
+    # The range of the return tokens the model was trained on (every step's return-to-go,
+    # return units). Inference keeps the token in [min, max(max, R_0)]; None: a run from
+    # before 0.2, whose token is not bounded.
+    return_token_min: float | None = None
+    return_token_max: float | None = None
 
     @classmethod
     def from_dataset(cls, dataset: Any, discount: float, std_floor: float) -> Normalization:
         returns = dataset.episode_returns(discount)
         scale = float(max(np.abs(returns).max(), 1e-6))
+        tokens = dataset.returns_to_go(discount)
         return cls(
             state_mean=[float(v) for v in dataset.observations.mean(axis=0)],
             state_std=[float(v) for v in np.maximum(dataset.observations.std(axis=0), std_floor)],
@@ -46,6 +52,8 @@ class Normalization:
             dataset_return_max=float(returns.max()),
             dataset_return_median=float(np.median(returns)),
             max_timestep=int(dataset.episode_lengths.max()) - 1,
+            return_token_min=float(tokens.min()),
+            return_token_max=float(tokens.max()),
         )
 
     def to_dict(self) -> dict[str, Any]:
@@ -135,20 +143,23 @@ def joint_loss(
     config: TrainConfig,
     expectile: float,
 ) -> dict[str, Tensor]:
-    """Eq. 6 on one batch: reconstruction of the masked tokens (Eq. 4, MSE on normalised
-    tokens, equal weight per modality) plus the TD loss (Eq. 5)."""
+    """Eq. 6 on one batch: reconstruction (Eq. 4, MSE on normalised tokens, equal weight
+    per modality) plus the TD loss (Eq. 5). The reconstruction counts every valid token,
+    visible or masked, as MTM's ``forward_loss`` does (``recon_loss="masked"``: only the
+    masked ones)."""
     returns, states = batch["returns_to_go"], batch["states"]
     actions, timesteps, mask = batch["actions"], batch["timesteps"], batch["mask"]
     recon = doctor.transformer(returns, states, actions, timesteps, visible)
     context = states.shape[1]
-    masked = torch.ones(3 * context, dtype=torch.bool, device=states.device)
-    masked[visible] = False
-    masked = masked.view(context, 3)
+    counted = torch.ones(3 * context, dtype=torch.bool, device=states.device)
+    if config.recon_loss == "masked":
+        counted[visible] = False
+    counted = counted.view(context, 3)
     valid = mask.float()
     losses = {
-        "recon_return": _masked_mse(recon["returns"], returns, valid * masked[:, 0]),
-        "recon_state": _masked_mse(recon["states"], states, valid * masked[:, 1]),
-        "recon_action": _masked_mse(recon["actions"], actions, valid * masked[:, 2]),
+        "recon_return": _masked_mse(recon["returns"], returns, valid * counted[:, 0]),
+        "recon_state": _masked_mse(recon["states"], states, valid * counted[:, 1]),
+        "recon_action": _masked_mse(recon["actions"], actions, valid * counted[:, 2]),
     }
     if config.method == "mtm":  # MTM: the same model and loss, without the TD term
         zero = torch.zeros((), device=states.device)

@@ -115,11 +115,31 @@ def boltzmann_choice(values: np.ndarray, beta: float, rng: np.random.Generator) 
     return chosen
 
 
+def return_token_bounds(
+    normalization: Normalization, target_returns: np.ndarray
+) -> tuple[np.ndarray, np.ndarray] | None:
+    """Per environment, the range the return token is kept in (return units):
+    ``[min, max(max, R_0)]`` of the training data's return-to-go, so a beyond-support
+    target stays as asked; None for a run that did not record the range (before 0.2)."""
+    low, high = normalization.return_token_min, normalization.return_token_max
+    if low is None or high is None:
+        return None
+    targets = np.asarray(target_returns, dtype=np.float64)
+    return np.full(targets.shape, low), np.maximum(targets, high)
+
+
 class ReturnConditionedHistory:
     """What every return-conditioned policy here keeps for E environments stepped in
     lockstep: the last K states, actions and target returns, the window built from
     them (current step at position ``p = min(t, K − 1)``), and the target update
-    ``R ← (R − r) / γ`` (DT's ``R − r`` when γ = 1)."""
+    ``R ← (R − r) / γ`` (DT's ``R − r`` when γ = 1), kept inside
+    :func:`return_token_bounds` — the same token for DT, MTM and Doctor.
+
+    Why the bound: the token must stay in the range the model was trained on for a
+    whole episode. Without it, an agent that earns more than asked drives the token
+    below anything in the data (γ = 1), and with γ < 1 every error is multiplied by
+    1/γ per step (×23,000 over 1000 steps at 0.99). ``bounded=False`` turns it off
+    (for the measurement that shows this, ``benchmarks/return_token.py``)."""
 
     def __init__(
         self,
@@ -135,6 +155,7 @@ class ReturnConditionedHistory:
         self.discount = discount
         self.num_envs = int(np.asarray(target_returns).shape[0])
         self.initial_targets = np.asarray(target_returns, dtype=np.float64).copy()
+        self.token_bounds = return_token_bounds(normalization, self.initial_targets)
         self.reset()
 
     def reset(self) -> None:
@@ -188,9 +209,10 @@ class ReturnConditionedHistory:
 
     def observe(self, rewards: np.ndarray) -> None:
         """The rewards of the step just taken: advance the target returns."""
-        self.targets.append(
-            (self.current_targets - np.asarray(rewards, dtype=np.float64)) / self.discount
-        )
+        updated = (self.current_targets - np.asarray(rewards, dtype=np.float64)) / self.discount
+        if self.token_bounds is not None:
+            updated = np.clip(updated, *self.token_bounds)
+        self.targets.append(updated)
         self.t += 1
         keep = self.context  # only the last K steps are ever looked at
         if len(self.states) > keep:

@@ -18,7 +18,11 @@ from typing import Any, Protocol
 import numpy as np
 
 from doctor_rl.doctor import Normalization
-from doctor_rl.double_check import BatchedDoctorPolicy, DoubleCheckConfig
+from doctor_rl.double_check import (
+    BatchedDoctorPolicy,
+    DoubleCheckConfig,
+    ReturnConditionedHistory,
+)
 from doctor_rl.envs import make_env
 from doctor_rl.files import write_json
 from doctor_rl.provenance import code_version
@@ -156,6 +160,20 @@ def evaluate_targets(
     return results
 
 
+def return_token_record(normalization: Normalization, discount: float) -> dict[str, Any]:
+    """How the return token was defined and bounded, for result files: ``R_t`` is the
+    γ-discounted return-to-go, updated ``R ← (R − r)/γ`` and kept in
+    ``[low, max(high, target)]`` (``bounded`` false: a run from before 0.2)."""
+    low, high = normalization.return_token_min, normalization.return_token_max
+    return {
+        "discount": discount,
+        "update": "R <- (R - r) / discount",
+        "bounded": low is not None and high is not None,
+        "low": low,
+        "high": high,
+    }
+
+
 def _result(
     agent: EvaluatedAgent,
     policy: Any,
@@ -180,6 +198,10 @@ def _result(
         "returns": returns.tolist(),
         "discounted_returns": discounted.tolist(),
         "discount": agent.config.discount,
+        # (None for a policy that is not return-conditioned: the d3rlpy baselines)
+        "return_token": return_token_record(agent.normalization, agent.config.discount)
+        if isinstance(policy, ReturnConditionedHistory)
+        else None,
         "lengths": lengths.tolist(),
         "return_mean": float(returns.mean()),
         "return_std": float(returns.std()),

@@ -174,21 +174,69 @@ def inference_view(context: int, current: int) -> np.ndarray:
     return np.sort(np.array(visible, dtype=np.int64))
 
 
+# MTM's order of the modalities for AUTO_MASK's mode (masks.py, create_random_autoregressize_mask):
+# the modalities before the mode keep position p, the mode and those after it lose it.
+MASK_MODES = ("states", "returns", "actions")
+_MODE_MODALITY = {"states": STATE, "returns": RETURN, "actions": ACTION}
+
+
+def random_keep(rng: np.random.Generator, context: int, keep_ratio: float) -> np.ndarray:
+    """One modality's random part of MTM's mask: ``int(K · keep_ratio)`` of the K
+    positions kept (True), the rest masked; a ratio is the share KEPT (1.0 keeps all)."""
+    keep = np.zeros(context, dtype=bool)
+    keep[: int(context * keep_ratio)] = True
+    rng.shuffle(keep)
+    return keep
+
+
+def autoregressive_view(keep: np.ndarray, mode: str, position: int) -> np.ndarray:
+    """MTM's AUTO_MASK: from a (3, K) keep pattern (rows RETURN, STATE, ACTION), mask
+    everything after ``position``; the ``mode`` modality and the ones after it in
+    :data:`MASK_MODES` lose ``position`` too. Returns the visible token indices.
+
+    With everything kept and ``mode="actions"`` this is exactly :func:`inference_view`
+    at ``position``: returns and states up to it, actions before it."""
+    if mode not in MASK_MODES:
+        raise ValueError(f"mask mode must be one of {', '.join(MASK_MODES)}, got {mode!r}")
+    context = keep.shape[1]
+    steps = np.arange(context)
+    visible = np.zeros_like(keep)
+    order = MASK_MODES.index(mode)
+    for rank, name in enumerate(MASK_MODES):
+        modality = _MODE_MODALITY[name]
+        horizon = steps < position if rank >= order else steps <= position
+        visible[modality] = keep[modality] & horizon
+    # token index 3·t + m: transpose to step-major before flattening
+    return np.flatnonzero(visible.T.reshape(-1)).astype(np.int64)
+
+
 def sample_training_mask(
     rng: np.random.Generator,
     context: int,
     mask_ratios: tuple[float, ...],
-    inference_mask_prob: float,
+    mode_weights: tuple[float, float, float],
+    max_tries: int = 1000,
 ) -> np.ndarray:
-    """Indices of the visible tokens for one batch (paper D.1; MTM's AUTO_MASK).
+    """Indices of the visible tokens for one batch: MTM's AUTO_MASK (paper D.1, "mask
+    ratios similar to Wu et al. 2023a"; METHOD.md §3), one pattern shared by the batch.
 
-    With probability ``inference_mask_prob`` the inference view at a random
-    position; otherwise a random subset with a mask ratio drawn from
-    ``mask_ratios`` (at least one token stays visible).
+    A mode is drawn from :data:`MASK_MODES` with ``mode_weights`` and a position p
+    uniformly in the window; each modality keeps a random ``int(K · r)`` of its
+    positions, r drawn from ``mask_ratios`` for that modality (the share KEPT); then
+    :func:`autoregressive_view` masks the future. A pattern with nothing visible (e.g.
+    p = 0 with the ``states`` mode) is drawn again, as the encoder needs one token.
     """
-    length = NUM_MODALITIES * context
-    if rng.random() < inference_mask_prob:
-        return inference_view(context, int(rng.integers(context)))
-    ratio = float(rng.choice(mask_ratios))
-    num_visible = max(1, length - round(ratio * length))
-    return np.sort(rng.choice(length, size=num_visible, replace=False)).astype(np.int64)
+    weights = np.asarray(mode_weights, dtype=np.float64)
+    for _ in range(max_tries):
+        mode = MASK_MODES[int(rng.choice(len(MASK_MODES), p=weights / weights.sum()))]
+        position = int(rng.integers(context))
+        keep = np.stack(
+            [random_keep(rng, context, float(rng.choice(mask_ratios))) for _ in range(3)]
+        )
+        visible = autoregressive_view(keep, mode, position)
+        if visible.size:
+            return visible
+    raise ValueError(
+        f"no visible token in {max_tries} masks drawn with mask_ratios {mask_ratios} and "
+        f"mode_weights {mode_weights} at context {context}: raise the keep ratios"
+    )

@@ -53,7 +53,9 @@ def build_model(
         )
         return dt, None, {"transformer": optimizer}
     doctor = Doctor(obs_dim, act_dim, context, config.model, config.value_design)
-    target = copy.deepcopy(doctor).requires_grad_(False)
+    # The EMA target only ever runs under no_grad for the bootstrap: eval mode, so that
+    # pass draws no dropout (noisy TD targets, and a third of the step's cost at width 512).
+    target = copy.deepcopy(doctor).requires_grad_(False).eval()
     optimizers: dict[str, torch.optim.Optimizer] = {
         "transformer": torch.optim.AdamW(
             doctor.transformer.parameters(),
@@ -227,7 +229,7 @@ class Trainer:
         )
         visible = torch.from_numpy(
             sample_training_mask(
-                self.mask_rng, self.context, config.mask_ratios, config.inference_mask_prob
+                self.mask_rng, self.context, config.mask_ratios, config.mask_mode_weights
             )
         ).to(self.device)
         self.model.train()

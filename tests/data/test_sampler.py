@@ -45,12 +45,20 @@ def test_returns_to_go_in_windows(tiny_maze: EpisodeDataset) -> None:
         np.testing.assert_array_equal(batch["returns_to_go"][b, :n], rtg[lo : lo + n])
 
 
-def test_first_pick_is_uniform_over_trajectories() -> None:
-    ds = make_dataset([1, 50], seed=0)
+def test_trajectories_are_drawn_in_proportion_to_their_length() -> None:
+    """DT's two-step sampling: P(episode) = length / steps (paper D.1, METHOD.md §2)."""
+    lengths = [3, 50, 10, 137]
+    ds = make_dataset(lengths, seed=0)
+    draws = 40_000
     counts = np.bincount(
-        WindowSampler(ds, window=4, seed=2).sample(4000)["episode_index"], minlength=2
+        WindowSampler(ds, window=4, seed=2).sample(draws)["episode_index"], minlength=4
     )
-    assert abs(counts[0] / 4000 - 0.5) < 0.05
+    expected = np.array(lengths) / sum(lengths) * draws
+    # a χ² test at a fixed seed: 3 degrees of freedom, 0.999 quantile 16.3
+    chi2 = float(((counts - expected) ** 2 / expected).sum())
+    assert chi2 < 16.3
+    # the shortest episode is ~1.5% of the draws, not the 25% a uniform pick gives
+    assert counts[0] / draws < 0.03
 
 
 def test_seeded_and_resumable() -> None:

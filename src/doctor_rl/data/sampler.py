@@ -1,9 +1,11 @@
 """Window sampling for training (paper D.1, METHOD.md §2).
 
-Two-step sampling: pick a trajectory uniformly, then a window of ``window``
-consecutive steps uniformly inside it. Windows never cross an episode boundary;
-an episode shorter than the window (or, with ``partial_windows``, a window that
-runs past the episode's end) is padded with zeros and ``mask`` is False there.
+Two-step sampling, as DT's sampler does it: pick a trajectory with probability
+proportional to its length (a uniformly drawn step of the data, then its episode),
+then a window of ``window`` consecutive steps uniformly inside it. Windows never
+cross an episode boundary; an episode shorter than the window (or, with
+``partial_windows``, a window that runs past the episode's end) is padded with zeros
+and ``mask`` is False there.
 Batches are float32 / int64 / bool numpy arrays, ready for ``torch.from_numpy``:
 ``observations, actions, rewards, returns_to_go, terminations, timesteps, mask,
 episode_index``.
@@ -44,13 +46,16 @@ class WindowSampler:
         self.returns_to_go = dataset.returns_to_go(return_discount)
         self._starts = dataset.episode_starts[:-1]
         self._lengths = dataset.episode_lengths
+        self._ends = np.cumsum(self._lengths)  # episode i holds steps [ends[i−1], ends[i])
         # Step index inside its episode: the absolute timestep token (DT-style).
         self._timesteps = np.arange(dataset.num_steps) - np.repeat(self._starts, self._lengths)
         self.rng = rng if rng is not None else np.random.default_rng(seed)
 
     def sample(self, batch_size: int) -> Batch:
         ds, k = self.dataset, self.window
-        episodes = self.rng.integers(ds.num_episodes, size=batch_size)
+        # A step drawn uniformly lies in episode i with probability length_i / num_steps.
+        steps = self.rng.integers(ds.num_steps, size=batch_size)
+        episodes = np.searchsorted(self._ends, steps, side="right")
         lengths = self._lengths[episodes]
         last_start = lengths - 1 if self.partial_windows else np.maximum(lengths - k, 0)
         offsets = (self.rng.random(batch_size) * (last_start + 1)).astype(np.int64)

@@ -273,6 +273,7 @@ def _train_and_evaluate(cell: Cell, out: Path, progress: bool) -> dict[str, Any]
         "run_train_wall_s": _summary_wall(run_dir),  # the run's, if this call reused it
         "eval_wall_s": round(eval_wall, 1),
         "reference": payload["reference"],
+        "return_token": payload.get("return_token"),
         "code_version": code_version(),
         "package_versions": package_versions(),
         "machine": machine(),

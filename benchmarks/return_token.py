@@ -1,0 +1,205 @@
+"""Does the return token stay in the range the model was trained on? Bounded vs not.
+
+    python benchmarks/return_token.py RUN [RUN …] [--targets 0.25,0.5,0.75,1,1.5,2]
+        [--episodes 5] [--num-candidates 64] [--out docs/results/return_token/return_token.json]
+
+For each run (trained with its own γ) and each target (a multiple of the data's best
+return, in the run's token units), plays ``--episodes`` whole episodes twice: with the
+token kept in ``[min, max(max, R_0)]`` of the training data's return-to-go (the
+default, ``double_check.return_token_bounds``) and with the bound switched off (what
+versions before 0.2 did). Records, per run and variant, the scaled token's range over
+every step, the share of steps whose token lies outside that range, and the achieved
+return per target (the same seeds in both variants, so the difference is the bound's).
+Writes the JSON and a Markdown table beside it.
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+import doctor_rl
+from _diag import write_run_result
+from doctor_rl.double_check import DoubleCheckConfig, return_token_bounds
+from doctor_rl.envs import make_env
+from doctor_rl.files import write_text_atomic
+
+
+def play(
+    agent: Any, targets: np.ndarray, episodes: int, check: DoubleCheckConfig, bounded: bool
+) -> dict[str, Any]:
+    """All ``len(targets) × episodes`` episodes in lockstep; env ``j`` of a target is
+    seeded ``j``. Returns the tokens per step (NaN once an episode ended) and returns."""
+    wanted = np.repeat(targets, episodes)
+    envs = [make_env(agent.task) for _ in wanted]
+    obs = np.stack([env.reset(seed=i % episodes)[0] for i, env in enumerate(envs)])
+    policy = agent.batched_policy(wanted, check, seed=0)
+    if not bounded:
+        policy.token_bounds = None
+    achieved = np.zeros(len(envs))
+    active = np.ones(len(envs), dtype=bool)
+    tokens = [policy.current_targets.copy()]
+    t = 0
+    while active.any():
+        actions = policy.act(obs)
+        rewards = np.zeros(len(envs))
+        for k in np.flatnonzero(active):
+            obs[k], reward, terminated, truncated, _ = envs[k].step(actions[k])
+            rewards[k] = float(reward)
+            achieved[k] += agent.config.discount**t * float(reward)
+            active[k] = not (terminated or truncated)
+        policy.observe(rewards)
+        row = policy.current_targets.copy()
+        row[~active] = np.nan
+        tokens.append(row)
+        t += 1
+    for env in envs:
+        env.close()
+    return {"tokens": np.array(tokens), "achieved": achieved}
+
+
+def summarise(
+    agent: Any, targets: np.ndarray, episodes: int, played: dict[str, Any]
+) -> dict[str, Any]:
+    norm = agent.normalization
+    scale = norm.return_scale
+    tokens = played["tokens"]
+    wanted = np.repeat(targets, episodes)
+    low, high = return_token_bounds(norm, wanted) or (None, None)
+    assert low is not None and high is not None
+    valid = ~np.isnan(tokens)
+    outside = valid & ((tokens < low[None] - 1e-9) | (tokens > high[None] + 1e-9))
+    span = norm.dataset_return_max - norm.dataset_return_min
+    per_target = []
+    for i, target in enumerate(targets):
+        part = played["achieved"][i * episodes : (i + 1) * episodes]
+        per_target.append(
+            {
+                "target": round(float(target), 3),
+                "achieved_mean": round(float(part.mean()), 3),
+                "achieved_std": round(float(part.std()), 3),
+                "abs_error_over_range": round(float(abs(part.mean() - target) / span), 4),
+            }
+        )
+    inside = [
+        r["abs_error_over_range"] for r in per_target if r["target"] <= norm.dataset_return_max
+    ]
+    return {
+        "scaled_token_min": round(float(np.nanmin(tokens) / scale), 3),
+        "scaled_token_max": round(float(np.nanmax(tokens) / scale), 3),
+        "scaled_training_range": [
+            round(float(norm.return_token_min or 0) / scale, 3),
+            round(float(norm.return_token_max or 0) / scale, 3),
+        ],
+        "share_of_steps_outside": round(float(outside.sum() / valid.sum()), 4),
+        "steps": int(valid.sum()),
+        "mean_abs_error_inside_support": round(float(np.mean(inside)), 4) if inside else None,
+        "targets": per_target,
+    }
+
+
+def markdown(results: list[dict[str, Any]], command: str) -> str:
+    lines = [
+        "# The return token over whole episodes: bounded vs not",
+        "",
+        f"Command: `{command}`",
+        "",
+        "Scaled token = token / the run's return scale (training tokens lie in the 'training range'). "
+        "'Outside' = share of all evaluation steps whose token is outside "
+        "[min, max(max, R_0)] of the training data's return-to-go. Error = mean over the targets "
+        "inside the data's support of |achieved − target| / the data's return range "
+        "(achieved and target in the run's token units, γ-discounted).",
+        "",
+        "| run | method | γ | token bound | scaled token min / max | training range | outside | error inside |",
+        "|---|---|---|---|---|---|---|---|",
+    ]
+    for r in results:
+        for name, v in r["variants"].items():
+            lines.append(
+                f"| {r['run']} | {r['method']} | {r['discount']} | {name} | "
+                f"{v['scaled_token_min']} / {v['scaled_token_max']} | "
+                f"{v['scaled_training_range'][0]} … {v['scaled_training_range'][1]} | "
+                f"{100 * v['share_of_steps_outside']:.1f}% | {v['mean_abs_error_inside_support']} |"
+            )
+    lines += ["", "Achieved per target (mean ± std over the episodes):", ""]
+    for r in results:
+        for name, v in r["variants"].items():
+            cells = ", ".join(
+                f"{t['target']:g} → {t['achieved_mean']:g} ± {t['achieved_std']:g}"
+                for t in v["targets"]
+            )
+            lines.append(f"- {r['run']} ({r['method']}, γ {r['discount']}, {name}): {cells}")
+    return "\n".join(lines) + "\n"
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("runs", nargs="+")
+    parser.add_argument("--targets", default="0.25,0.5,0.75,1,1.5,2")
+    parser.add_argument("--episodes", type=int, default=5)
+    parser.add_argument("--num-candidates", type=int, default=64)
+    parser.add_argument("--out", default="docs/results/return_token/return_token.json")
+    args = parser.parse_args()
+    started = time.perf_counter()
+    fractions = np.array([float(x) for x in args.targets.split(",")])
+    results = []
+    agent = None
+    for run in args.runs:
+        agent = doctor_rl.load(run)
+        targets = fractions * agent.normalization.dataset_return_max
+        check = DoubleCheckConfig(num_candidates=args.num_candidates)
+        variants = {}
+        for bounded in (True, False):
+            played = play(agent, targets, args.episodes, check, bounded)
+            variants["bounded" if bounded else "none"] = summarise(
+                agent, targets, args.episodes, played
+            )
+            print(
+                run,
+                "bounded" if bounded else "none",
+                variants["bounded" if bounded else "none"]["share_of_steps_outside"],
+                flush=True,
+            )
+        results.append(
+            {
+                "run": Path(run).name,
+                "method": agent.config.method,
+                "discount": agent.config.discount,
+                "dataset": agent.dataset_record.get("content_hash"),
+                "seed": agent.config.seed,
+                "config": agent.config.to_dict(),
+                "variants": variants,
+            }
+        )
+    assert agent is not None
+    write_run_result(
+        args.out,
+        ",".join(args.runs),
+        agent,
+        started,
+        episodes=args.episodes,
+        target_fractions=fractions.tolist(),
+        results=results,
+    )
+    command = "python benchmarks/return_token.py " + " ".join(
+        [
+            *args.runs,
+            "--targets",
+            args.targets,
+            "--episodes",
+            str(args.episodes),
+            "--num-candidates",
+            str(args.num_candidates),
+            "--out",
+            args.out,
+        ]
+    )
+    write_text_atomic(Path(args.out).with_suffix(".md"), markdown(results, command))
+
+
+if __name__ == "__main__":
+    main()
