@@ -25,41 +25,47 @@ import numpy as np
 import doctor_rl
 from _diag import write_run_result
 from doctor_rl.double_check import DoubleCheckConfig, return_token_bounds
-from doctor_rl.envs import make_env
+from doctor_rl.evaluate import evaluate_targets
 from doctor_rl.files import write_text_atomic
+
+
+class _TokenRecorder:
+    """The agent as :func:`evaluate_targets` sees it, except that its policy records the
+    return token after every step (and, ``bounded=False``, runs without the bound)."""
+
+    def __init__(self, agent: Any, bounded: bool):
+        self._agent, self._bounded = agent, bounded
+        self.tokens: list[np.ndarray] = []
+
+    def __getattr__(self, name: str) -> Any:
+        return getattr(self._agent, name)
+
+    def batched_policy(self, targets: np.ndarray, double_check: Any = None, seed: int = 0) -> Any:
+        policy = self._agent.batched_policy(targets, double_check, seed)
+        if not self._bounded:
+            policy.token_bounds = None
+        self.tokens = [policy.current_targets.copy()]
+        observe = policy.observe
+
+        def recording_observe(rewards: np.ndarray) -> None:
+            observe(rewards)
+            self.tokens.append(policy.current_targets.copy())
+
+        policy.observe = recording_observe
+        return policy
 
 
 def play(
     agent: Any, targets: np.ndarray, episodes: int, check: DoubleCheckConfig, bounded: bool
 ) -> dict[str, Any]:
-    """All ``len(targets) × episodes`` episodes in lockstep; env ``j`` of a target is
-    seeded ``j``. Returns the tokens per step (NaN once an episode ended) and returns."""
-    wanted = np.repeat(targets, episodes)
-    envs = [make_env(agent.task) for _ in wanted]
-    obs = np.stack([env.reset(seed=i % episodes)[0] for i, env in enumerate(envs)])
-    policy = agent.batched_policy(wanted, check, seed=0)
-    if not bounded:
-        policy.token_bounds = None
-    achieved = np.zeros(len(envs))
-    active = np.ones(len(envs), dtype=bool)
-    tokens = [policy.current_targets.copy()]
-    t = 0
-    while active.any():
-        actions = policy.act(obs)
-        rewards = np.zeros(len(envs))
-        for k in np.flatnonzero(active):
-            obs[k], reward, terminated, truncated, _ = envs[k].step(actions[k])
-            rewards[k] = float(reward)
-            achieved[k] += agent.config.discount**t * float(reward)
-            active[k] = not (terminated or truncated)
-        policy.observe(rewards)
-        row = policy.current_targets.copy()
-        row[~active] = np.nan
-        tokens.append(row)
-        t += 1
-    for env in envs:
-        env.close()
-    return {"tokens": np.array(tokens), "achieved": achieved}
+    """The evaluation protocol (``evaluate_targets``: env ``j`` of a target seeded ``j``),
+    with the token recorded; steps after an episode's end are NaN."""
+    recorder = _TokenRecorder(agent, bounded)
+    results = evaluate_targets(recorder, list(targets), episodes, seed=0, double_check=check)
+    tokens = np.array(recorder.tokens)  # (steps + 1, E)
+    lengths = np.concatenate([r.lengths for r in results])
+    tokens[np.arange(len(tokens))[:, None] > lengths[None, :]] = np.nan
+    return {"tokens": tokens, "achieved": np.concatenate([r.discounted_returns for r in results])}
 
 
 def summarise(
@@ -176,6 +182,7 @@ def main() -> None:
             }
         )
     assert agent is not None
+    Path(args.out).parent.mkdir(parents=True, exist_ok=True)
     write_run_result(
         args.out,
         ",".join(args.runs),
