@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import pickle
 from collections.abc import Callable
 from pathlib import Path
@@ -264,3 +265,47 @@ def test_cli_validate_good_file(tiny_maze: EpisodeDataset, tmp_path: Path) -> No
     result = CliRunner().invoke(app, ["data", "validate", str(path), "--task", "maze2d-umaze"])
     assert result.exit_code == 0, result.output
     assert tiny_maze.content_hash() in result.output
+
+
+@pytest.mark.parametrize("missing", ["observation_space", "action_space"])
+def test_a_minari_folder_cannot_run_code(
+    tiny_maze: EpisodeDataset, minari_root: Path, tmp_path: Path, missing: str
+) -> None:
+    """Without a stored space Minari would `gymnasium.make` the folder's env_spec, whose
+    entry point here is `os:system`: loading must refuse before anything runs."""
+    from typer.testing import CliRunner
+
+    from doctor_rl.cli import app
+
+    minari_io.write_minari_dataset(tiny_maze, "test/hostile-v0", {}, description="hostile")
+    metadata_path = minari_root / "test" / "hostile-v0" / "data" / "metadata.json"
+    metadata = json.loads(metadata_path.read_text())
+    del metadata[missing]
+    marker = tmp_path / "ran"
+    metadata["env_spec"] = json.dumps(
+        {
+            "id": "Hostile-v0",
+            "entry_point": "os:system",
+            "reward_threshold": None,
+            "nondeterministic": False,
+            "max_episode_steps": None,
+            "order_enforce": True,
+            "disable_env_checker": True,
+            "kwargs": {"command": f"touch {marker}"},
+            "additional_wrappers": [],
+            "vector_entry_point": None,
+        }
+    )
+    metadata_path.write_text(json.dumps(metadata))
+    with pytest.raises(DatasetError, match=f"no serialised {missing}.*env_spec"):
+        load_minari("test/hostile-v0")
+    result = CliRunner().invoke(app, ["data", "validate", "test/hostile-v0"])
+    assert result.exit_code == 2, result.output
+    assert (
+        "refusing to rebuild it" in result.output and len(result.output.strip().splitlines()) == 1
+    )
+    assert not marker.exists()
+    # A metadata file that is not a JSON object is refused in one line too.
+    metadata_path.write_text("[1, 2]")
+    with pytest.raises(DatasetError, match="must hold a JSON object, not a list"):
+        load_minari("test/hostile-v0")

@@ -6,6 +6,7 @@ reaches training has passed the same checks whatever its source.
 
 from __future__ import annotations
 
+import json
 import warnings
 from pathlib import Path
 from typing import Any
@@ -106,17 +107,47 @@ def missing_minari_message(dataset_id: str) -> str:
     )
 
 
+def _check_spaces_are_stored(source: str, metadata_path: Path) -> None:
+    """Refuse a Minari folder whose ``metadata.json`` does not store both spaces.
+
+    Without them Minari rebuilds the environment from the dataset's ``env_spec``
+    (``gymnasium.make``), which imports and calls whatever entry point the folder
+    names — code from the dataset. doctor-rl never constructs anything a dataset names:
+    environments come from the task registry only."""
+    try:
+        metadata = json.loads(metadata_path.read_text())
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
+        raise DatasetError(
+            f"{source}: {metadata_path}", f"cannot be read ({type(exc).__name__}: {exc})"
+        ) from None
+    if not isinstance(metadata, dict):
+        raise DatasetError(
+            f"{source}: {metadata_path}",
+            f"must hold a JSON object, not a {type(metadata).__name__}",
+        )
+    for key in ("observation_space", "action_space"):
+        if not isinstance(metadata.get(key), str):
+            raise DatasetError(
+                f"{source}: {metadata_path}",
+                f"has no serialised {key}; refusing to rebuild it from the dataset's env_spec "
+                "(that would import and run the entry point the dataset names)",
+                field=key,
+            )
+
+
 def load_minari(
     dataset_id: str,
     task: str | Task | None = None,
 ) -> EpisodeDataset:
-    """A local Minari dataset by id (no download is attempted)."""
+    """A local Minari dataset by id (no download is attempted, nothing the dataset names
+    is imported or constructed: see :func:`_check_spaces_are_stored`)."""
     import minari
 
     resolved = _resolve_task(task)
     if not minari_io.is_local(dataset_id):
         raise DatasetNotFoundError(dataset_id, missing_minari_message(dataset_id))
     source = f"minari:{dataset_id} ({minari_io.dataset_path(dataset_id)})"
+    _check_spaces_are_stored(source, minari_io.dataset_path(dataset_id) / "data" / "metadata.json")
     try:
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")
