@@ -216,3 +216,43 @@ def test_every_method_shares_one_discount() -> None:
     for name in ("paper", "cpu", "tiny"):
         assert {preset(name, method=m).discount for m in ("doctor", "mtm", "dt")} == {1.0}
     assert {preset("cpu", method=m, discount=0.99).discount for m in ("doctor", "dt")} == {0.99}
+
+
+@pytest.mark.parametrize(
+    ("field", "value", "message"),
+    [
+        ("method", "typo", "method must be one of doctor, mtm, dt"),
+        ("value_design", "typo", "value_design must be one of causal, paper, iql"),
+        ("value_end", "never", "value_end must be one of episode, termination"),
+        ("steps", 0, "steps must be a positive integer"),
+        ("steps", -5, "steps must be a positive integer"),
+        ("batch_size", 0, "batch_size must be a positive integer"),
+        ("threads", 0, "threads must be a positive integer"),
+        ("lr", float("nan"), "lr must be a finite positive number"),
+        ("discount", float("nan"), "discount must be in"),
+    ],
+)
+def test_config_refuses_bad_values_where_it_is_built(
+    field: str, value: object, message: str
+) -> None:
+    """Validated once, at construction: presets, config.json files and the CLI alike."""
+    with pytest.raises(ValueError, match=message):
+        preset("tiny", **{field: value})
+    with pytest.raises(ValueError, match=message):
+        TrainConfig.from_dict(preset("tiny").to_dict() | {field: value})
+
+
+def test_cli_train_refuses_an_unknown_value_design_in_one_line(tmp_path: Path) -> None:
+    from typer.testing import CliRunner
+
+    from doctor_rl.cli import app
+
+    out = tmp_path / "run"
+    result = CliRunner().invoke(
+        app, ["train", "--preset", "tiny", "--value-design", "typo", "--out", str(out), "--quiet"]
+    )
+    assert result.exit_code == 2
+    assert result.output.strip().splitlines() == [
+        "error: value_design must be one of causal, paper, iql, got 'typo'"
+    ]
+    assert not out.exists()

@@ -9,9 +9,10 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import math
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Literal
+from typing import Any, Literal, get_args
 
 from doctor_rl.files import write_json
 from doctor_rl.tasks import Family, get_task
@@ -113,10 +114,27 @@ class TrainConfig:
                 "mask_mode_weights must be three non-negative weights of the modes (states, "
                 f"returns, actions) with a positive sum, got {weights}"
             )
-        if self.recon_loss not in ("all", "masked"):
-            raise ValueError(f"recon_loss must be 'all' or 'masked', got {self.recon_loss!r}")
-        if not 0.0 < self.discount <= 1.0:
+        for name, allowed in (
+            ("method", get_args(Method)),
+            ("value_design", get_args(ValueDesign)),
+            ("value_end", get_args(ValueEnd)),
+            ("recon_loss", get_args(ReconLoss)),
+        ):
+            value = getattr(self, name)
+            if value not in allowed:
+                raise ValueError(f"{name} must be one of {', '.join(allowed)}, got {value!r}")
+        if not (math.isfinite(self.discount) and 0.0 < self.discount <= 1.0):
             raise ValueError(f"discount must be in (0, 1], got {self.discount}")
+        for name in ("batch_size", "steps", "checkpoint_every", "log_every", "td_steps"):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, int) or value < 1:
+                raise ValueError(f"{name} must be a positive integer, got {value!r}")
+        if self.threads is not None and self.threads < 1:
+            raise ValueError(f"threads must be a positive integer or None, got {self.threads!r}")
+        for name in ("lr", "value_lr", "grad_clip", "target_ema"):
+            value = getattr(self, name)
+            if not (math.isfinite(value) and value > 0):
+                raise ValueError(f"{name} must be a finite positive number, got {value!r}")
 
     def resolved_context(self) -> int:
         return self.context or CONTEXT_BY_FAMILY[get_task(self.task).family]
