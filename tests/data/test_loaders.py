@@ -138,6 +138,14 @@ BAD_FILES: dict[str, tuple[Callable[[Path], Path], str | None, int | None, str]]
         "not finite",
     ),
     "NaN action": (lambda p: _write(p, **_nan_at("actions", 3)), "actions", 3, "not finite"),
+    "finite rewards whose sum overflows float32": (
+        lambda p: _write(
+            p, **_with(rewards=np.where(np.arange(20) >= 12, np.float32(3e38), np.float32(1)))
+        ),
+        "rewards",
+        10,  # the episode's first step: episodes are steps 0-9 and 10-19
+        "beyond float32",
+    ),
     "wrong observation size": (
         lambda p: _write(p, **_with(observations=np.zeros((20, 5), np.float32))),
         "observations",

@@ -225,6 +225,19 @@ def validated(
         bad = _first_non_finite(finals)
         if bad is not None:
             raise DatasetError(source, "is not finite", field="final_observations", index=bad)
+    # Finite rewards can still sum past float32 (returns, return-to-go and the return
+    # scale are float32 in training): 3e38 per step trains to NaN weights.
+    magnitude = np.add.reduceat(np.abs(rewards.astype(np.float64)), starts[:-1])
+    too_large = np.flatnonzero(magnitude >= np.finfo(np.float32).max)
+    if too_large.size:
+        episode = int(too_large[0])
+        raise DatasetError(
+            source,
+            f"episode {episode}'s rewards sum to {magnitude[episode]:.3g} in magnitude, beyond "
+            f"float32 ({np.finfo(np.float32).max:.3g}): its return cannot be represented",
+            field="rewards",
+            index=int(starts[episode]),
+        )
 
     return EpisodeDataset(
         observations=observations,
