@@ -65,7 +65,12 @@ def play(
     tokens = np.array(recorder.tokens)  # (steps + 1, E)
     lengths = np.concatenate([r.lengths for r in results])
     tokens[np.arange(len(tokens))[:, None] > lengths[None, :]] = np.nan
-    return {"tokens": tokens, "achieved": np.concatenate([r.discounted_returns for r in results])}
+    return {
+        "tokens": tokens,
+        "achieved": np.concatenate([r.discounted_returns for r in results]),
+        "returns": np.concatenate([r.returns for r in results]),
+        "normalized": np.concatenate([r.normalized for r in results]),
+    }
 
 
 def summarise(
@@ -83,11 +88,14 @@ def summarise(
     per_target = []
     for i, target in enumerate(targets):
         part = played["achieved"][i * episodes : (i + 1) * episodes]
+        episode = slice(i * episodes, (i + 1) * episodes)
         per_target.append(
             {
                 "target": round(float(target), 3),
                 "achieved_mean": round(float(part.mean()), 3),
                 "achieved_std": round(float(part.std()), 3),
+                "episode_return_mean": round(float(played["returns"][episode].mean()), 1),
+                "normalized_mean": round(float(played["normalized"][episode].mean()), 1),
                 "abs_error_over_range": round(float(abs(part.mean() - target) / span), 4),
             }
         )
@@ -131,11 +139,17 @@ def markdown(results: list[dict[str, Any]], command: str) -> str:
                 f"{v['scaled_training_range'][0]} … {v['scaled_training_range'][1]} | "
                 f"{100 * v['share_of_steps_outside']:.1f}% | {v['mean_abs_error_inside_support']} |"
             )
-    lines += ["", "Achieved per target (mean ± std over the episodes):", ""]
+    lines += [
+        "",
+        "Achieved per target, in the run's token units (mean ± std over the episodes), with "
+        "the undiscounted episode return and the normalised score (D4RL reference):",
+        "",
+    ]
     for r in results:
         for name, v in r["variants"].items():
             cells = ", ".join(
-                f"{t['target']:g} → {t['achieved_mean']:g} ± {t['achieved_std']:g}"
+                f"{t['target']:g} → {t['achieved_mean']:g} ± {t['achieved_std']:g} "
+                f"(episode return {t['episode_return_mean']:g}, score {t['normalized_mean']:g})"
                 for t in v["targets"]
             )
             lines.append(f"- {r['run']} ({r['method']}, γ {r['discount']}, {name}): {cells}")
