@@ -101,7 +101,7 @@ class TrainConfig:
     model: ModelConfig = field(default_factory=ModelConfig)
 
     def __post_init__(self) -> None:
-        """The fields this version added or changed the meaning of are checked here, where
+        """Enumerated fields, counts, rates and the mask settings are checked here, where
         the config is built, with the allowed values in the error."""
         ratios = tuple(self.mask_ratios)
         if not ratios or not all(0.0 < float(r) <= 1.0 for r in ratios):

@@ -46,7 +46,7 @@ class WindowSampler:
         self.returns_to_go = dataset.returns_to_go(return_discount)
         self._starts = dataset.episode_starts[:-1]
         self._lengths = dataset.episode_lengths
-        self._ends = np.cumsum(self._lengths)  # episode i holds steps [ends[i−1], ends[i])
+        self._ends = dataset.episode_starts[1:]  # episode i holds steps [ends[i−1], ends[i])
         # Step index inside its episode: the absolute timestep token (DT-style).
         self._timesteps = np.arange(dataset.num_steps) - np.repeat(self._starts, self._lengths)
         self.rng = rng if rng is not None else np.random.default_rng(seed)
