@@ -1,0 +1,126 @@
+"""Rebuild recorded datasets from scratch and compare their content hashes with the
+recorded ones (doctor_rl/data/recorded.py).
+
+    python benchmarks/check_build_hashes.py --tasks hopper-medium-replay,hopper-medium \
+        --minari /tmp/fresh-minari
+
+Each task is built by a fresh ``doctor-rl data build <task> --seed <seed>`` process into
+``--minari`` (a folder that should start empty, so nothing is reused: the behaviour
+agent is trained from scratch there too). Already built there? Its hash is read, not
+rebuilt; an interrupted behaviour training resumes. Writes
+``docs/results/build_hashes_check.json`` (or ``--out``): per task the recorded and the
+rebuilt hash, whether they match, the behaviour agent's per-chunk evaluations beside
+the recorded ones, and the installed versions of the data-changing packages.
+Run it on an otherwise idle machine: Hopper takes about 25 min, Walker2d about 35.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import io
+import json
+import os
+import platform
+import subprocess
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+from doctor_rl.data.recorded import (
+    RECORDED_VERSIONS,
+    differing,
+    installed_versions,
+    recorded_build,
+)
+from doctor_rl.files import write_json
+from doctor_rl.provenance import code_version
+
+ROOT = Path(__file__).resolve().parents[1]
+CLI = (sys.executable, "-m", "doctor_rl.cli")
+
+
+def _evaluations(text: str) -> list[dict[str, str]]:
+    return [
+        {k: row[k] for k in ("chunk", "return_mean", "return_std")}
+        for row in csv.DictReader(io.StringIO(text))
+    ]
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--tasks", default="hopper-medium-replay,hopper-medium")
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--minari", type=Path, required=True, help="a fresh Minari folder")
+    parser.add_argument("--out", type=Path, default=ROOT / "docs/results/build_hashes_check.json")
+    args = parser.parse_args()
+    env = {**os.environ, "MINARI_DATASETS_PATH": str(args.minari / "datasets")}
+    rows: list[dict[str, Any]] = []
+    for task in [t for t in args.tasks.split(",") if t]:
+        build = recorded_build(task, args.seed, None)
+        if build is None:
+            raise SystemExit(f"--tasks: no recorded hash for {task} with seed {args.seed}")
+        started = time.perf_counter()
+        info = subprocess.run(
+            [*CLI, "data", "info", task, "--json"],
+            env=env,
+            capture_output=True,
+            text=True,
+        )
+        if info.returncode != 0:  # not built there yet
+            subprocess.run(
+                [*CLI, "data", "build", task, "--quiet", "--seed", str(args.seed)],
+                env=env,
+                check=True,
+            )
+            info = subprocess.run(
+                [*CLI, "data", "info", task, "--json"],
+                env=env,
+                capture_output=True,
+                text=True,
+                check=True,
+            )
+        found = json.loads(info.stdout[info.stdout.index("{") :])
+        versions = installed_versions()
+        row: dict[str, Any] = {
+            "task": task,
+            "seed": args.seed,
+            "recorded_hash": build.content_hash,
+            "recorded_in": build.source,
+            "rebuilt_hash": found["content_hash"],
+            "match": found["content_hash"] == build.content_hash,
+            "differing_packages": {
+                name: {"recorded": want, "installed": got}
+                for name, (want, got) in differing(versions, build).items()
+            },
+            "wall_s": round(time.perf_counter() - started, 1),
+        }
+        robot = task.split("-")[0]
+        if not task.startswith("maze2d") and not task.endswith("-random"):
+            mine = args.minari / "doctor-rl-behaviour" / f"{robot}-seed{args.seed}"
+            recorded = json.loads((ROOT / build.source).read_text())
+            row["behaviour_evaluations"] = {
+                "rebuilt": _evaluations((mine / "evaluations.csv").read_text()),
+                "recorded": _evaluations(recorded["behaviour_evaluations_csv"]),
+            }
+        print(json.dumps({k: v for k, v in row.items() if k != "behaviour_evaluations"}))
+        rows.append(row)
+        write_json(
+            args.out,
+            {
+                "command": "python benchmarks/check_build_hashes.py "
+                f"--tasks {args.tasks} --seed {args.seed} --minari <fresh folder>",
+                "machine": f"{platform.machine()}, {os.cpu_count()} cores, "
+                f"Python {platform.python_version()}",
+                "code_version": code_version(),
+                "installed_versions": installed_versions(),
+                "recorded_versions": dict(RECORDED_VERSIONS),
+                "rows": rows,
+            },
+        )
+    print(f"wrote {args.out}")
+
+
+if __name__ == "__main__":
+    main()
