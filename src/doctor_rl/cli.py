@@ -93,6 +93,7 @@ def data_build(
     Locomotion builds train the robot's behaviour agent with Stable-Baselines3 first
     (`pip install "doctor-rl\\[behaviour]"`), checkpointing as they go: re-running the same
     command resumes."""
+    from doctor_rl.data import recorded
     from doctor_rl.data.build import build_dataset
     from doctor_rl.tasks import get_task
 
@@ -104,6 +105,10 @@ def data_build(
         else f"{total} steps"
     )
     typer.echo(f"building {resolved.local_dataset_id}: {size}, seed {seed}", err=True)
+    reduced = policy_steps is not None or checkpoint_every is not None
+    note = recorded.before_build(resolved.name, seed, steps, reduced)
+    if note:
+        typer.echo(note, err=True)
     result = build_dataset(
         task,
         steps=steps,
@@ -121,6 +126,16 @@ def data_build(
         f"{stats['return_min']:.2f} / {stats['return_mean']:.2f} / {stats['return_max']:.2f}, "
         f"sha256 {result.metadata['content_hash'][:16]}…"
     )
+    verdict = recorded.after_build(
+        resolved.name,
+        seed,
+        steps,
+        reduced,
+        result.metadata["content_hash"],
+        result.metadata["package_versions"],
+    )
+    if verdict:
+        typer.echo(verdict, err=True)
 
 
 @data_app.command("info")

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import re
 from pathlib import Path
 
 import numpy as np
@@ -96,6 +97,26 @@ def test_recipe_checks_and_folder_mismatch(tmp_path: Path) -> None:
     other = dataclasses.replace(TINY_PPO, eval_episodes=3)
     with pytest.raises(ValueError, match="another recipe or seed"):
         BehaviourTrainer(other, seed=0, folder=tmp_path / "b", progress=False).train()
+
+
+def test_resuming_with_other_package_versions_is_refused(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """One agent trained on two MuJoCo versions would be neither's: refused, named."""
+    from doctor_rl.data import recorded
+
+    BehaviourTrainer(TINY_PPO, seed=0, folder=tmp_path / "b", progress=False).train(until_chunk=0)
+    kept = json.loads((tmp_path / "b" / "versions.json").read_text())
+    assert kept == recorded.installed_versions(recorded.packages_for("hopper-medium"))
+    monkeypatch.setattr(
+        recorded, "installed_versions", lambda packages=(): {**kept, "mujoco": "9.9.9"}
+    )
+    with pytest.raises(
+        ValueError, match=re.escape(f"mujoco {kept['mujoco']} there, 9.9.9 installed")
+    ):
+        BehaviourTrainer(TINY_PPO, seed=0, folder=tmp_path / "b", progress=False).train()
+    monkeypatch.undo()
+    BehaviourTrainer(TINY_PPO, seed=0, folder=tmp_path / "b", progress=False).train(until_chunk=1)
 
 
 def test_collect_gives_exact_steps_and_is_seeded() -> None:

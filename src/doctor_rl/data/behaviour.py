@@ -21,6 +21,7 @@ pickled, and Stable-Baselines3's own zip format is not used)::
 
     <Minari root>/doctor-rl-behaviour/<robot>-seed<seed>/
         recipe.json                  the recipe and seed this folder was trained with
+        versions.json                the data-changing package versions it was trained with
         evaluations.csv              chunk, env steps, evaluation return mean / std, wall time
         checkpoints/LATEST
         checkpoints/chunk_0007/
@@ -541,6 +542,31 @@ class BehaviourTrainer:
             self.folder.mkdir(parents=True, exist_ok=True)
             write_json(stored, wanted)
 
+    def _check_versions(self, fresh: bool) -> None:
+        """Training more chunks with other physics or learner versions than the folder's
+        first chunks were trained with would make one agent (and one dataset) from two
+        of them: refused, naming the package. A folder made before versions were kept
+        (no ``versions.json``) is not checked."""
+        from doctor_rl.data.recorded import installed_versions, packages_for
+
+        stored = self.folder / "versions.json"
+        mine = installed_versions(packages_for(f"{self.recipe.robot}-medium"))
+        if fresh:
+            write_json(stored, mine)
+            return
+        if not stored.is_file():
+            return
+        found = json.loads(stored.read_text())
+        diff = [
+            f"{k} {found.get(k)} there, {v} installed" for k, v in mine.items() if found.get(k) != v
+        ]
+        if diff:
+            raise ValueError(
+                f"{stored}: {self.folder.name} was trained with other package versions "
+                f"({'; '.join(diff)}); resuming would mix two versions in one agent: install "
+                "the folder's versions, or delete the folder to train afresh"
+            )
+
     def evaluations(self) -> list[dict[str, float]]:
         """Every checkpoint's evaluation (read from the checkpoints, in chunk order)."""
         latest = self.latest_chunk()
@@ -562,6 +588,7 @@ class BehaviourTrainer:
         start = 0 if latest is None else latest + 1
         if start > last:
             return
+        self._check_versions(fresh=latest is None)
         torch.set_num_threads(1)
         env, recorder = _make_train_env(self.recipe)
         model = _new_model(self.recipe, env, self.seed)

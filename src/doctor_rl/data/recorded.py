@@ -172,9 +172,10 @@ def differing(versions: Mapping[str, str], build: RecordedBuild) -> dict[str, tu
 
 
 def describe(diff: Mapping[str, tuple[str, str]], side: str = "installed") -> str:
-    """``mujoco 4.1.0 (recorded: 4.0.1), numpy …`` for the packages in ``diff``."""
+    """``mujoco 4.1.0 installed (recorded: 4.0.1), …`` for the packages in ``diff``."""
+    side = f" {side}" if side else ""
     return ", ".join(
-        f"{name} {given} {side} (recorded: {want})" for name, (want, given) in diff.items()
+        f"{name} {given}{side} (recorded: {want})" for name, (want, given) in diff.items()
     )
 
 

@@ -322,16 +322,39 @@ def check_datasets(cells: Sequence[Cell], out: Path) -> None:
             continue
         checked.add(cell.task)
         spec = _dataset_spec(cell)
-        current = load_dataset(spec, task=cell.task).content_hash()
+        dataset = load_dataset(spec, task=cell.task)
+        current = dataset.content_hash()
         recorded = finished[cell.task]
         if current not in recorded or len(recorded) > 1:
+            why = _why_rebuilt_differs(cell.task, recorded, dataset.metadata)
             raise DatasetError(
                 spec,
                 f"content hash {current[:12]}… differs from the data {out}/cells holds "
-                f"for {cell.task} ({_where(recorded)}); rebuild the same data, or sweep into a new "
-                "folder",
+                f"for {cell.task} ({_where(recorded)}){why}; "
+                "rebuild the same data, or sweep into a new folder",
                 field="content_hash",
             )
+
+
+def _why_rebuilt_differs(
+    task: str, cell_hashes: dict[str, list[str]], metadata: dict[str, Any]
+) -> str:
+    """When the cells' data is a recorded build: which package of this dataset's build
+    differs from the recorded versions (", built with mujoco 4.1.0 (recorded: 4.0.1)")."""
+    from doctor_rl.data.recorded import describe, differing, recorded_for_hash
+
+    built_with = metadata.get("doctor_rl", {}).get("package_versions")
+    for content_hash in cell_hashes:
+        build = recorded_for_hash(task, content_hash)
+        if build is None or not isinstance(built_with, dict):
+            continue
+        diff = differing(built_with, build)
+        if diff:
+            return (
+                f"; the cells' data is the recorded build, and this dataset was built with "
+                f"{describe(diff, '')}"
+            )
+    return ""
 
 
 @contextmanager

@@ -1,0 +1,140 @@
+"""The recorded dataset hashes, the package versions they belong to, and what `data build`
+says when a build cannot be, or is not, the recorded one."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import re
+from pathlib import Path
+
+import pytest
+from typer.testing import CliRunner
+
+from doctor_rl.cli import app
+from doctor_rl.data import recorded
+from doctor_rl.data.recorded import (
+    DATA_PACKAGES,
+    RECORDED_BUILDS,
+    RECORDED_VERSIONS,
+    RecordedBuild,
+    after_build,
+    before_build,
+    differing,
+    installed_versions,
+    recorded_build,
+)
+
+ROOT = Path(__file__).resolve().parents[2]
+
+
+def test_installed_data_packages_are_the_recorded_versions() -> None:
+    """Fails when the installed physics / learner versions are not the ones the recorded
+    hashes were made with: a rebuild would then give other data (MuJoCo 4.1.0 did)."""
+    installed = installed_versions()
+    wrong = {
+        k: (RECORDED_VERSIONS[k], v) for k, v in installed.items() if v != RECORDED_VERSIONS[k]
+    }
+    assert not wrong, (
+        f"installed {wrong} (package: (recorded, installed)); install with "
+        "`pip install -e '.[dev]' -c constraints.txt`, or re-record the hashes"
+    )
+
+
+def test_constraints_file_pins_every_data_package_to_its_recorded_version() -> None:
+    pins = dict(
+        re.findall(r"^([A-Za-z0-9_.-]+)==(\S+)$", (ROOT / "constraints.txt").read_text(), re.M)
+    )
+    for name in DATA_PACKAGES:
+        assert name in pins, f"constraints.txt does not pin {name}"
+        assert RECORDED_VERSIONS[name].split("+")[0] == pins[name], name
+
+
+def test_recorded_hashes_are_the_ones_the_result_files_hold() -> None:
+    for build in RECORDED_BUILDS:
+        result = json.loads((ROOT / build.source).read_text())
+        rows = [r for r in result["rows"] if r["task"] == build.task and r["steps"] == build.steps]
+        assert [r["content_hash"] for r in rows] == [build.content_hash], build.task
+        versions = result["package_versions"]
+        assert not differing(versions, build), (build.task, versions)
+
+
+def _with(monkeypatch: pytest.MonkeyPatch, **versions: str) -> None:
+    mine = {**RECORDED_VERSIONS, **{k.replace("_", "-"): v for k, v in versions.items()}}
+    monkeypatch.setattr(recorded, "installed_versions", lambda packages=DATA_PACKAGES: mine)
+
+
+def test_before_a_build_the_differing_package_is_named(monkeypatch: pytest.MonkeyPatch) -> None:
+    _with(monkeypatch, mujoco="4.1.0")
+    note = before_build("hopper-medium", 0, None, reduced_budget=False)
+    assert note is not None and "mujoco 4.1.0 installed (recorded: 4.0.1)" in note
+    assert "f2beda9f297f" in note and "constraints.txt" in note
+    # Nothing recorded for another seed, size or a reduced behaviour budget.
+    assert before_build("hopper-medium", 1, None, reduced_budget=False) is None
+    assert before_build("hopper-medium", 0, 5000, reduced_budget=False) is None
+    assert before_build("hopper-medium", 0, None, reduced_budget=True) is None
+    # Maze2D's recorded hash was also measured under MuJoCo 4.1.0; SB3 is not used there.
+    assert before_build("maze2d-umaze", 0, None, reduced_budget=False) is None
+    _with(monkeypatch, stable_baselines3="not installed")
+    assert before_build("maze2d-umaze", 0, None, reduced_budget=False) is None
+    assert "stable-baselines3 not installed" in str(before_build("hopper-expert", 0, None, False))
+    _with(monkeypatch)
+    assert before_build("hopper-medium", 0, None, reduced_budget=False) is None
+
+
+def test_after_a_build_the_verdict_names_the_package() -> None:
+    build = recorded_build("hopper-medium", 0, 1_000_000)
+    assert build is not None
+    same = after_build("hopper-medium", 0, None, False, build.content_hash, RECORDED_VERSIONS)
+    assert same is not None and same.startswith("sha256 matches the recorded hopper-medium")
+    other = after_build(
+        "hopper-medium", 0, None, False, "ab" * 32, {**RECORDED_VERSIONS, "mujoco": "4.1.0"}
+    )
+    assert other is not None and "mujoco 4.1.0 was used (recorded: 4.0.1)" in other
+    puzzling = after_build("hopper-medium", 0, None, False, "ab" * 32, RECORDED_VERSIONS)
+    assert puzzling is not None and "with the recorded package versions" in puzzling
+
+
+def test_data_build_prints_the_verdict(minari_root: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """The CLI says, in one line each, what may differ before and what did after."""
+    fake = RecordedBuild("maze2d-umaze", 0, 300, "0" * 64, "docs/results/build_maze2d.json")
+    monkeypatch.setattr(recorded, "RECORDED_BUILDS", (fake,))
+    _with(monkeypatch, numpy="1.0.0")
+    runner = CliRunner()
+    shown = runner.invoke(app, ["data", "build", "maze2d-umaze", "--steps", "300", "--quiet"])
+    assert shown.exit_code == 0, shown.output
+    assert (
+        "numpy 1.0.0 installed (recorded: 2.4.6), so this build may not reproduce" in shown.output
+    )
+    assert (
+        "warning: sha256" in shown.output
+        and "differs from the recorded maze2d-umaze" in shown.output
+    )
+    # The real hash, as recorded, is reported as a match.
+    from doctor_rl.data.loaders import load_minari
+
+    full = load_minari("doctor-rl/maze2d-umaze-v0").content_hash()
+    monkeypatch.setattr(
+        recorded, "RECORDED_BUILDS", (dataclasses.replace(fake, content_hash=full),)
+    )
+    _with(monkeypatch)
+    again = runner.invoke(
+        app, ["data", "build", "maze2d-umaze", "--steps", "300", "--quiet", "--force"]
+    )
+    assert again.exit_code == 0, again.output
+    assert "sha256 matches the recorded maze2d-umaze" in again.output
+    assert "may not reproduce" not in again.output
+
+
+def test_benchmark_names_the_package_a_rebuilt_dataset_differs_in() -> None:
+    from doctor_rl.experiments.benchmark import _why_rebuilt_differs
+
+    build = recorded_build("hopper-medium", 0, None)
+    assert build is not None
+    cells = {build.content_hash: ["hopper-medium__dt__s0.json"]}
+    built_with = {"doctor_rl": {"package_versions": {**RECORDED_VERSIONS, "mujoco": "4.1.0"}}}
+    why = _why_rebuilt_differs("hopper-medium", cells, built_with)
+    assert "mujoco 4.1.0 (recorded: 4.0.1)" in why
+    assert _why_rebuilt_differs("hopper-medium", {"cd" * 32: ["x.json"]}, built_with) == ""
+    same = {"doctor_rl": {"package_versions": dict(RECORDED_VERSIONS)}}
+    assert _why_rebuilt_differs("hopper-medium", cells, same) == ""
