@@ -93,15 +93,28 @@ def write_report() -> None:
             "",
             f"`{data['command']}` — {data['machine']}, {data['code_version']}",
             "",
-            "| preset | precision | width | batch | K | step s | samples/s | GFLOP/step | achieved TFLOP/s | matmul floor s | fraction |",
-            "|---|---|---|---|---|---|---|---|---|---|---|",
+            "| preset | task | method | precision | width | batch | K | step s (median) | samples/s | GFLOP/step | achieved TFLOP/s | matmul floor s | fraction |",
+            "|---|---|---|---|---|---|---|---|---|---|---|---|---|",
         ]
         for r in data["rows"]:
             lines.append(
-                f"| {r['preset']} | {r['precision']} | {r['width']} | {r['batch']} | {r['context']} | "
+                f"| {r['preset']} | {r.get('task', '')} | {r.get('method', 'doctor')} | {r['precision']} | "
+                f"{r['width']} | {r['batch']} | {r['context']} | "
                 f"{r['step_s']:.3f} | {r['samples_per_s']:.0f} | {r['gflop']:.1f} | {r['tflops']:.3f} | "
                 f"{r['floor_s']:.3f} | {r['fraction']:.0%} |"
             )
+        if data.get("doctor_over_mtm"):
+            lines += [
+                "",
+                "Doctor's step over MTM's (same shapes, same run; target ≤ 1.5×):",
+                "",
+                "| preset | task | precision | Doctor / MTM |",
+                "|---|---|---|---|",
+            ]
+            for r in data["doctor_over_mtm"]:
+                lines.append(
+                    f"| {r['preset']} | {r['task']} | {r['precision']} | {r['ratio']:.2f}× |"
+                )
         lines.append("")
     check = RESULTS / "perf_double_check.json"
     if check.exists():

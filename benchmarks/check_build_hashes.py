@@ -10,7 +10,9 @@ agent is trained from scratch there too). Already built there? Its hash is read,
 rebuilt; an interrupted behaviour training resumes. Writes
 ``docs/results/build_hashes_check.json`` (or ``--out``): per task the recorded and the
 rebuilt hash, whether they match, the behaviour agent's per-chunk evaluations beside
-the recorded ones, and the installed versions of the data-changing packages.
+the recorded ones, and the installed versions of the data-changing packages. Rows an
+earlier run wrote for other tasks or other package versions are kept, so one file can
+hold the same task rebuilt under two MuJoCo versions.
 Run it on an otherwise idle machine: Hopper takes about 25 min, Walker2d about 35.
 """
 
@@ -56,7 +58,13 @@ def main() -> None:
     parser.add_argument("--out", type=Path, default=ROOT / "docs/results/build_hashes_check.json")
     args = parser.parse_args()
     env = {**os.environ, "MINARI_DATASETS_PATH": str(args.minari / "datasets")}
-    rows: list[dict[str, Any]] = []
+    versions = installed_versions()
+    # Rows of earlier runs with other package versions (or other tasks) are kept.
+    previous = json.loads(args.out.read_text())["rows"] if args.out.exists() else []
+    wanted = {t for t in args.tasks.split(",") if t}
+    rows: list[dict[str, Any]] = [
+        r for r in previous if r["task"] not in wanted or r["installed_versions"] != versions
+    ]
     for task in [t for t in args.tasks.split(",") if t]:
         build = recorded_build(task, args.seed, None)
         if build is None:
@@ -68,7 +76,8 @@ def main() -> None:
             capture_output=True,
             text=True,
         )
-        if info.returncode != 0:  # not built there yet
+        built_here = info.returncode != 0  # not built there yet
+        if built_here:
             subprocess.run(
                 [*CLI, "data", "build", task, "--quiet", "--seed", str(args.seed)],
                 env=env,
@@ -82,10 +91,11 @@ def main() -> None:
                 check=True,
             )
         found = json.loads(info.stdout[info.stdout.index("{") :])
-        versions = installed_versions()
         row: dict[str, Any] = {
             "task": task,
             "seed": args.seed,
+            "steps": build.steps,
+            "installed_versions": versions,
             "recorded_hash": build.content_hash,
             "recorded_in": build.source,
             "rebuilt_hash": found["content_hash"],
@@ -94,6 +104,8 @@ def main() -> None:
                 name: {"recorded": want, "installed": got}
                 for name, (want, got) in differing(versions, build).items()
             },
+            # False: the folder held the dataset already (built by `doctor-rl data build`)
+            "built_by_this_run": built_here,
             "wall_s": round(time.perf_counter() - started, 1),
         }
         robot = task.split("-")[0]
@@ -114,7 +126,6 @@ def main() -> None:
                 "machine": f"{platform.machine()}, {os.cpu_count()} cores, "
                 f"Python {platform.python_version()}",
                 "code_version": code_version(),
-                "installed_versions": installed_versions(),
                 "recorded_versions": dict(RECORDED_VERSIONS),
                 "rows": rows,
             },

@@ -1,11 +1,16 @@
-"""Training-step throughput at the ``paper`` and ``cpu`` presets, fp32 and bf16.
+"""Training-step time of Doctor, MTM and DT at the ``paper`` and ``cpu`` shapes, fp32 and
+bf16, measured side by side in one run.
 
-    python benchmarks/train_step.py [--repeats 3] [--presets paper cpu]
+    python benchmarks/train_step.py [--repeats 5] [--presets paper cpu] [--methods doctor mtm dt]
 
-A fresh model on synthetic windows of the task's sizes (the step's cost does not
-depend on the data): one full step (reconstruction pass, value pass, EMA-target
-pass, backward, both optimizers, EMA update). Writes docs/results/perf_train_step.json
-and regenerates docs/results/perf.md. Run on an otherwise idle machine.
+A fresh model per method on synthetic windows of the task's sizes (the step's cost does
+not depend on the data's values): one full step each (Doctor: reconstruction pass, value
+pass, EMA-target pass, backward, both optimizers, EMA update; MTM: reconstruction and
+backward; DT: its causal pass and backward). The methods' steps are interleaved, round by
+round, so a change in the machine's speed hits all of them alike; the table reports each
+method's median and the ratio Doctor / MTM of the medians. The masks follow the same seeded
+sequence for Doctor and MTM. Writes docs/results/perf_train_step.json and regenerates
+docs/results/perf.md. Run on an otherwise idle machine.
 """
 
 from __future__ import annotations
@@ -48,55 +53,86 @@ def synthetic(task: str, episodes: int = 50, length: int = 200) -> EpisodeDatase
     return EpisodeDataset.from_episodes(eps, source="synthetic")
 
 
+SHAPES = (("paper", "hopper-medium"), ("cpu", "maze2d-umaze"), ("cpu", "hopper-medium"))
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--repeats", type=int, default=3)
+    parser.add_argument("--repeats", type=int, default=5)
     parser.add_argument("--presets", nargs="+", default=["paper", "cpu"])
+    parser.add_argument("--methods", nargs="+", default=["doctor", "mtm", "dt"])
+    parser.add_argument("--precisions", nargs="+", default=["fp32", "bf16"])
+    parser.add_argument("--out", type=Path, default=RESULTS / "perf_train_step.json")
     args = parser.parse_args()
+    from torch.utils.flop_counter import FlopCounterMode
+
     rows = []
-    for name, task in (("paper", "hopper-medium"), ("cpu", "maze2d-umaze")):
+    for name, task in SHAPES:
         if name not in args.presets:
             continue
         dataset = synthetic(task)
-        for bf16 in (False, True):
-            config = preset(name, task=task, bf16=bf16)
-            trainer = Trainer(config, Path("/nonexistent"), dataset=dataset, progress=False)
-            trainer.train_step()
-            with MatmulShapes() as recorder:
-                trainer.train_step()
-            from torch.utils.flop_counter import FlopCounterMode
-
-            with FlopCounterMode(display=False) as counter:
-                trainer.train_step()
-            step_s = timed(trainer.train_step, repeats=args.repeats, warmup=0)
-            flops = float(counter.get_total_flops())
-            matmul_flops, floor_s = bf16_floor_seconds(recorder.shapes)
-            row = {
-                "preset": name,
-                "task": task,
-                "precision": "bf16" if bf16 else "fp32",
-                "width": config.model.width,
-                "batch": config.batch_size,
-                "context": config.resolved_context(),
-                "step_s": step_s,
-                "samples_per_s": config.batch_size / step_s,
-                "gflop": flops / 1e9,
-                "tflops": flops / step_s / 1e12,
-                "matmul_gflop": matmul_flops / 1e9,
-                "floor_s": floor_s,
-                "fraction": floor_s / step_s,
-            }
-            print(json.dumps(row), flush=True)
-            rows.append(row)
+        for precision in args.precisions:
+            trainers = {}
+            for method in args.methods:
+                config = preset(name, task=task, method=method, bf16=precision == "bf16")
+                trainer = Trainer(config, Path("/nonexistent"), dataset=dataset, progress=False)
+                trainer.train_step()  # warm-up
+                with MatmulShapes() as recorder:
+                    trainer.train_step()
+                with FlopCounterMode(display=False) as counter:
+                    trainer.train_step()
+                trainers[method] = (trainer, recorder.shapes, float(counter.get_total_flops()))
+            times: dict[str, list[float]] = {m: [] for m in trainers}
+            for _ in range(args.repeats):  # interleaved rounds
+                for method, (trainer, _, _) in trainers.items():
+                    times[method].append(timed(trainer.train_step, repeats=1, warmup=0))
+            for method, (trainer, shapes, flops) in trainers.items():
+                config = trainer.config
+                step_s = float(np.median(times[method]))
+                matmul_flops, floor_s = bf16_floor_seconds(shapes)
+                row = {
+                    "preset": name,
+                    "task": task,
+                    "method": method,
+                    "precision": precision,
+                    "width": config.model.width,
+                    "batch": config.batch_size,
+                    "context": config.resolved_context(),
+                    "step_s": step_s,
+                    "step_s_all": [round(t, 4) for t in times[method]],
+                    "samples_per_s": config.batch_size / step_s,
+                    "gflop": flops / 1e9,
+                    "tflops": flops / step_s / 1e12,
+                    "matmul_gflop": matmul_flops / 1e9,
+                    "floor_s": floor_s,
+                    "fraction": floor_s / step_s,
+                }
+                print(json.dumps(row), flush=True)
+                rows.append(row)
     payload = {
         "command": "python benchmarks/train_step.py " + " ".join(sys.argv[1:]),
         "machine": machine(),
         "code_version": code_version(),
-        "note": "mask = inference view at a random position (the costliest: most tokens visible)",
+        "note": "median of interleaved single steps; masks: each method's own seeded "
+        "AUTO_MASK sequence (the same for Doctor and MTM)",
         "rows": rows,
+        "doctor_over_mtm": ratios(rows),
     }
-    write_json(RESULTS / "perf_train_step.json", payload)
-    write_report()
+    write_json(args.out, payload)
+    if args.out.parent == RESULTS:
+        write_report()
+
+
+def ratios(rows: list[dict[str, object]]) -> list[dict[str, object]]:
+    """Doctor's step time over MTM's at each shape and precision measured for both."""
+    by = {(r["preset"], r["task"], r["precision"], r["method"]): r for r in rows}
+    out = []
+    for (name, task, precision, method), row in by.items():
+        mtm = by.get((name, task, precision, "mtm"))
+        if method == "doctor" and mtm is not None:
+            ratio = float(row["step_s"]) / float(mtm["step_s"])  # type: ignore[arg-type]
+            out.append({"preset": name, "task": task, "precision": precision, "ratio": ratio})
+    return out
 
 
 if __name__ == "__main__":

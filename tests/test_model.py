@@ -190,3 +190,68 @@ def test_changing_the_future_leaves_q_at_t_unchanged(position: int) -> None:
         assert not torch.allclose(
             q, _values(doctor, returns, past, actions, timesteps, position, candidate)
         )
+
+
+@pytest.mark.parametrize("decoder_layers", [1, 2])
+def test_value_pass_equals_the_full_decoder_at_the_state_tokens(decoder_layers: int) -> None:
+    """The value pass's last layer computes the state tokens alone; the result is the
+    full decoder's output read at the state tokens (what it computed before 0.2)."""
+    torch.manual_seed(0)
+    config = ModelConfig(width=32, decoder_layers=decoder_layers, heads=2, value_width=32)
+    model = Doctor(OBS, ACT, K, config, "causal").eval().transformer
+    _, states, actions, timesteps = _inputs()
+    tokens = model.embed(torch.zeros(states.shape[:2]), states, actions, timesteps)
+    order, mask = model._value_tokens, model._causal_mask
+    encoded = model.encoder_norm(model.encoder(tokens[:, order], mask=mask, is_causal=True))
+    decoded = model.decoder(encoded + model.decoder_embedding[order], mask=mask, is_causal=True)
+    full = model.decoder_norm(decoded)[:, 0::2]
+    torch.testing.assert_close(model.value_latents(states, actions, timesteps), full)
+    # Gradients still reach every parameter of the value pass.
+    model.train()
+    model.value_latents(states, actions, timesteps).square().sum().backward()
+    assert model.decoder.layers[-1].linear2.weight.grad is not None
+    assert model.embed_state.weight.grad is not None
+
+
+@pytest.mark.parametrize("design", ["causal", "paper"])
+def test_ema_moves_what_the_target_reads_and_its_bootstrap_is_unchanged(design: str) -> None:
+    """The EMA skips the reconstruction heads (and, for a value-pass design, the mask
+    token), which the target never reads: its bootstrap values equal those of a target
+    whose every parameter was averaged."""
+    import copy
+
+    from doctor_rl.doctor import ema_update, target_parameter_names
+
+    online = _doctor(design)
+    target = copy.deepcopy(online)
+    with torch.no_grad():
+        for p in online.parameters():
+            p.add_(torch.randn_like(p) * 0.1)
+    every = copy.deepcopy(target)
+    ema_update(target, online, 0.3)
+    with torch.no_grad():
+        for t, o in zip(every.parameters(), online.parameters(), strict=True):
+            t.lerp_(o, 0.3)
+    names = set(target_parameter_names(online))
+    assert not any(n.startswith("transformer.action_head") for n in names)
+    assert ("transformer.mask_token" in names) == (design == "paper")
+    for (name, t), e in zip(target.named_parameters(), every.parameters(), strict=True):
+        if name in names:
+            torch.testing.assert_close(t, e, rtol=0, atol=0)
+    returns, states, actions, timesteps = _inputs()
+    if design == "paper":
+        visible = torch.from_numpy(inference_view(K, K - 1))
+        args = (returns, states, actions, timesteps, visible)
+        recon, recon_every = target.transformer(*args), every.transformer(*args)
+        first = target.value_inputs(recon, states, actions, timesteps)
+        second = every.value_inputs(recon_every, states, actions, timesteps)
+    else:
+        first = target.value_inputs(None, states, actions, timesteps)
+        second = every.value_inputs(None, states, actions, timesteps)
+    torch.testing.assert_close(first, second, rtol=0, atol=0)
+    torch.testing.assert_close(
+        target.value_head.q(first[:, 1], actions[:, 1]),
+        every.value_head.q(second[:, 1], actions[:, 1]),
+        rtol=0,
+        atol=0,
+    )

@@ -16,7 +16,7 @@ import torch
 from torch import Tensor, nn
 
 from doctor_rl.config import ModelConfig, TrainConfig, ValueDesign
-from doctor_rl.model import STATE, MaskedTrajectoryModel, inference_view
+from doctor_rl.model import MaskedTrajectoryModel, inference_view
 from doctor_rl.value import ValueHead, td_loss
 
 
@@ -99,29 +99,32 @@ class Doctor(nn.Module):
         timesteps: Tensor,
         position: int,
         candidate_actions: Tensor,
-        recon_latents: Tensor | None = None,
+        recon_state_latents: Tensor | None = None,
     ) -> Tensor:
         """q of each candidate action at window position ``position`` (the double check).
 
         ``returns``: (E·N, K), one row per candidate; ``states``, ``actions``,
         ``timesteps``: the E shared histories; ``candidate_actions``: (E·N, act_dim).
         With the ``causal`` (and ``iql``) design the return tokens are not used at all
-        and one value pass per history serves its N candidates.
+        and one value pass per history serves its N candidates. ``paper`` reads the
+        reconstruction pass's state latent at ``position``: pass it
+        (``recon_state_latents``, (E·N, width), from :meth:`predict_at`) or it is computed.
         """
         repeats = returns.shape[0] // states.shape[0]
         if self.design == "paper":
-            if recon_latents is None:
+            if recon_state_latents is None:
                 visible = torch.from_numpy(inference_view(self.transformer.context, position)).to(
                     states.device
                 )
-                recon_latents = self.transformer(
+                recon_state_latents = self.transformer.predict_at(
                     returns,
                     states.repeat_interleave(repeats, 0),
                     actions.repeat_interleave(repeats, 0),
                     timesteps.repeat_interleave(repeats, 0),
                     visible,
-                )["latents"]
-            latent = recon_latents[:, position, STATE].float()  # (bf16 under autocast)
+                    position,
+                )["state_latents"]
+            latent = recon_state_latents.float()  # (bf16 under autocast)
         else:
             history = self.transformer.value_latents(states, actions, timesteps)[:, position]
             latent = history.repeat_interleave(repeats, 0)
@@ -199,11 +202,29 @@ def joint_loss(
     return losses
 
 
+# The target is only ever run for the bootstrap: its reconstruction heads are never read,
+# and with a value-pass design (``causal``, ``iql``) neither is its mask token.
+_UNREAD_BY_TARGET = (
+    "transformer.return_head.",
+    "transformer.state_head.",
+    "transformer.action_head.",
+)
+
+
+def target_parameter_names(doctor: Doctor) -> list[str]:
+    """The parameters the EMA target's bootstrap pass reads, in ``named_parameters`` order."""
+    unread = _UNREAD_BY_TARGET + (() if doctor.design == "paper" else ("transformer.mask_token",))
+    return [name for name, _ in doctor.named_parameters() if not name.startswith(unread)]
+
+
 @torch.no_grad()
-def ema_update(target: nn.Module, online: nn.Module, rate: float) -> None:
-    """Polyak averaging ``θ̄ ← (1 − rate) θ̄ + rate θ``."""
-    for t, o in zip(target.parameters(), online.parameters(), strict=True):
-        t.lerp_(o, rate)
+def ema_update(target: Doctor, online: Doctor, rate: float) -> None:
+    """Polyak averaging ``θ̄ ← (1 − rate) θ̄ + rate θ`` of the parameters the target reads
+    (:func:`target_parameter_names`; the others keep their initial copy), as one
+    ``_foreach_lerp_`` over all of them."""
+    names = target_parameter_names(online)
+    mine, theirs = dict(target.named_parameters()), dict(online.named_parameters())
+    torch._foreach_lerp_([mine[n] for n in names], [theirs[n] for n in names], rate)
 
 
 @torch.no_grad()

@@ -204,7 +204,9 @@ class ReturnConditionedHistory:
             p,
         )
 
-    def act(self, observations: np.ndarray) -> np.ndarray:
+    def act(self, observations: np.ndarray, active: np.ndarray | None = None) -> np.ndarray:
+        """Actions (E, act_dim); ``active``: the environments still running (a policy may
+        skip the others' work; their actions are not used)."""
         raise NotImplementedError
 
     def observe(self, rewards: np.ndarray) -> None:
@@ -224,7 +226,13 @@ class ReturnConditionedHistory:
 
 
 class BatchedDoctorPolicy(ReturnConditionedHistory):
-    """The double-check policy for E environments stepped in lockstep."""
+    """The double-check policy for E environments stepped in lockstep.
+
+    Each environment draws its candidates (and, for the ``boltzmann`` / ``random``
+    modes, its choice) from a random stream of its own (``seed``, environment index),
+    so what one episode does depends on its own stream only: ``act(obs, active)`` skips
+    the environments whose episode has ended (no model work for them) and the others'
+    actions are the ones they would get with every environment still running."""
 
     def __init__(
         self,
@@ -237,25 +245,45 @@ class BatchedDoctorPolicy(ReturnConditionedHistory):
     ):
         self.doctor = doctor.eval()
         self.config = config
-        self.rng = np.random.default_rng(seed)
         model = doctor.transformer
         super().__init__(
             model.obs_dim, model.act_dim, model.context, normalization, discount, target_returns
         )
+        self.rngs = [np.random.default_rng([seed, i]) for i in range(self.num_envs)]
+
+    def _rows(self, active: np.ndarray | None) -> np.ndarray:
+        """The environments to compute: the active ones, at least two when there are two
+        (a one-row batch takes another kernel path, whose last digits differ)."""
+        rows = np.arange(self.num_envs) if active is None else np.flatnonzero(active)
+        if rows.size == 1 and self.num_envs > 1:
+            rows = np.sort(np.append(rows, (rows[0] + 1) % self.num_envs))
+        return rows
 
     @torch.no_grad()
-    def act(self, observations: np.ndarray) -> np.ndarray:
-        """Actions (E, act_dim) for the current observations (E, obs_dim)."""
+    def act(self, observations: np.ndarray, active: np.ndarray | None = None) -> np.ndarray:
+        """Actions (E, act_dim) for the current observations (E, obs_dim); ``active``
+        (E,) bool: the environments still running (default: all). An inactive one gets
+        zeros and costs nothing."""
         self._record_state(observations)
         device = next(self.doctor.parameters()).device
-        returns, states, actions, timesteps, p = self.window(device)
         e, n, k = self.num_envs, self.config.num_candidates, self.context
-        target = self.current_targets
+        rows = self._rows(active)
+        picked = np.zeros((e, self.act_dim), dtype=np.float32)
+        if rows.size == 0:
+            self._record_action(picked)
+            return picked
+        returns, states, actions, timesteps, p = self.window(device)
+        index = torch.from_numpy(rows).to(device)
+        returns, states, actions, timesteps = (
+            x.index_select(0, index) for x in (returns, states, actions, timesteps)
+        )
+        target = self.current_targets[rows]
         if n == 1:
             candidates = target[:, None]
         else:
             delta = self.config.delta(self.norm)
-            candidates = target[:, None] + self.rng.uniform(-delta, delta, size=(e, n))
+            draws = np.stack([self.rngs[i].uniform(-delta, delta, size=n) for i in rows])
+            candidates = target[:, None] + draws
         visible = torch.from_numpy(inference_view(k, p)).to(device)
 
         def repeat(x: torch.Tensor) -> torch.Tensor:
@@ -271,18 +299,18 @@ class BatchedDoctorPolicy(ReturnConditionedHistory):
             self.config.candidate_history,
         )
         with torch.autocast(device.type, dtype=torch.bfloat16, enabled=self.config.bf16):
-            model = self.doctor.transformer
-            recon = model(
-                candidate_returns, repeat(states), repeat(actions), repeat(timesteps), visible
+            recon = self.doctor.transformer.predict_at(
+                candidate_returns, repeat(states), repeat(actions), repeat(timesteps), visible, p
             )
-            candidate_actions = recon["actions"][:, p].float()  # (E·N, act_dim)
+            candidate_actions = recon["actions"].float()  # (R·N, act_dim)
+        chosen = np.zeros(rows.size, dtype=np.int64)
+        q: np.ndarray | None = None
         if self.config.values:
             # The value pass and the choice run in fp32 whatever ``bf16`` says: the N
             # candidates' q differ by far less than bf16's resolution (≈ 3 digits),
             # and in bf16 they tie at most steps (docs/alignment.md, q resolution).
             # One value pass per history serves all N candidates, so this costs little.
-            # (``paper`` design: its latents come from the reconstruction pass above;
-            # ``candidate_values`` casts the one position it reads to fp32.)
+            # (``paper`` design: its latents come from the reconstruction pass above.)
             with torch.autocast(device.type, enabled=False):
                 q_normed = self.doctor.candidate_values(
                     candidate_returns,
@@ -291,37 +319,69 @@ class BatchedDoctorPolicy(ReturnConditionedHistory):
                     timesteps,
                     p,
                     candidate_actions,
-                    recon_latents=recon["latents"],
+                    recon_state_latents=recon["state_latents"],
                 ).float()
-        if not self.config.values:  # MTM: no value head, one candidate (the target)
-            picked_only: np.ndarray = candidate_actions.view(e, -1).cpu().numpy()
-            self.last_q = np.full(e, np.nan)
-            self.last_candidates = {"returns": candidates, "chosen": np.zeros(e, dtype=np.int64)}
-            self._record_action(picked_only)
-            return picked_only
-        q = q_normed.view(e, n).cpu().numpy().astype(np.float64) * self.norm.return_scale
-        if self.config.mode == "alignment":
-            chosen = np.abs(q - target[:, None]).argmin(axis=1)
-        elif self.config.mode == "boltzmann":
-            chosen = boltzmann_choice(q / self.norm.return_scale, self.config.beta, self.rng)
-        elif self.config.mode == "random":
-            chosen = self.rng.integers(n, size=e)
-        elif self.config.mode == "offset":
+            q = q_normed.view(rows.size, n).cpu().numpy().astype(np.float64)
+            q *= self.norm.return_scale
+            chosen = self._choose(rows, q, candidates, target)
+        all_actions = candidate_actions.view(rows.size, n, -1).cpu().numpy()
+        picked[rows] = all_actions[np.arange(rows.size), chosen]
+        self._remember(rows, candidates, q, chosen, all_actions)
+        self._record_action(picked)
+        return picked
+
+    def _choose(
+        self, rows: np.ndarray, q: np.ndarray, candidates: np.ndarray, target: np.ndarray
+    ) -> np.ndarray:
+        """The selection rule (``config.mode``) over each computed row's N candidates."""
+        mode = self.config.mode
+        if mode == "alignment":
+            chosen: np.ndarray = np.abs(q - target[:, None]).argmin(axis=1)
+        elif mode == "boltzmann":
+            chosen = np.array(
+                [
+                    boltzmann_choice(q[j : j + 1] / self.norm.return_scale, self.config.beta, rng)[
+                        0
+                    ]
+                    for j, rng in enumerate(self.rngs[i] for i in rows)
+                ],
+                dtype=np.int64,
+            )
+        elif mode == "random":
+            chosen = np.array([self.rngs[i].integers(q.shape[1]) for i in rows], dtype=np.int64)
+        elif mode == "offset":
             wanted = target[:, None] + self.config.target_offset
             chosen = np.abs(candidates - wanted).argmin(axis=1)
         else:
             chosen = q.argmax(axis=1)
-        all_actions = candidate_actions.view(e, n, -1).cpu().numpy()
-        picked: np.ndarray = all_actions[np.arange(e), chosen]
-        self.last_q = q[np.arange(e), chosen]
-        self.last_candidates = {
-            "returns": candidates,
-            "q": q,
-            "chosen": chosen,
-            "actions": all_actions,
-        }
-        self._record_action(picked)
-        return picked
+        return chosen
+
+    def _remember(
+        self,
+        rows: np.ndarray,
+        candidates: np.ndarray,
+        q: np.ndarray | None,
+        chosen: np.ndarray,
+        all_actions: np.ndarray,
+    ) -> None:
+        """``last_q`` / ``last_candidates`` for every environment (E rows; NaN, or index
+        0, for those not computed this step)."""
+        e, n = self.num_envs, candidates.shape[1]
+
+        def full(values: np.ndarray, fill: float) -> np.ndarray:
+            out = np.full((e, *values.shape[1:]), fill, dtype=values.dtype)
+            out[rows] = values
+            return out
+
+        chosen_all = full(chosen, 0)
+        self.last_candidates = {"returns": full(candidates, np.nan), "chosen": chosen_all}
+        if q is None:  # MTM: no value head, one candidate (the target)
+            self.last_q = np.full(e, np.nan)
+            return
+        self.last_q = full(q[np.arange(rows.size), chosen], np.nan)
+        self.last_candidates["q"] = full(q, np.nan)
+        self.last_candidates["actions"] = full(all_actions, np.nan)
+        assert self.last_candidates["q"].shape == (e, n)
 
 
 class DoctorPolicy:

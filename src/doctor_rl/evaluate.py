@@ -116,8 +116,10 @@ def evaluate_targets(
 
         label = f"R={targets[0]:g}" if len(targets) == 1 else f"{len(targets)} targets"
         bar = tqdm(total=task.max_episode_steps, desc=f"eval {label}", unit="step")
+    conditioned = isinstance(policy, ReturnConditionedHistory)
     while active.any():
-        actions = policy.act(observations)
+        # Ended episodes cost the model nothing (the double check skips them).
+        actions = policy.act(observations, active) if conditioned else policy.act(observations)
         rewards = np.zeros(total)
         for k in np.flatnonzero(active):
             obs, reward, terminated, truncated, _ = envs[k].step(actions[k])

@@ -147,6 +147,37 @@ class MaskedTrajectoryModel(nn.Module):
             "latents": latents,
         }
 
+    def predict_at(
+        self,
+        returns: Tensor,
+        states: Tensor,
+        actions: Tensor,
+        timesteps: Tensor,
+        visible: Tensor,
+        position: int,
+    ) -> dict[str, Tensor]:
+        """What acting reads of :meth:`forward`, and only that: the action predicted at
+        window position ``position`` (B, act_dim) and the decoder latent of its state
+        token (B, width). The decoder's last layer and the heads run at those two tokens
+        alone (the double check calls this on E·N windows per step); the values equal
+        ``forward``'s at ``position``."""
+        tokens = self.embed(returns, states, actions, timesteps)
+        batch, length, width = tokens.shape
+        encoded = self.encoder_norm(self.encoder(tokens[:, visible]))
+        full = self.mask_token.to(encoded.dtype).expand(batch, length, width).clone()
+        full[:, visible] = encoded
+        hidden = full + self.decoder_embedding[:length]
+        *first, last = self.decoder.layers
+        for layer in first:
+            hidden = layer(hidden)
+        state, action = token_index(position, STATE), token_index(position, ACTION)
+        rows = slice(int(state), int(action) + 1)  # the two tokens are adjacent
+        decoded = self.decoder_norm(_layer_rows(last, hidden, rows, None))
+        return {
+            "actions": torch.tanh(self.action_head(decoded[:, 1])),
+            "state_latents": decoded[:, 0],
+        }
+
     # ------------------------------------------------------------------ value pass
     def value_latents(self, states: Tensor, actions: Tensor, timesteps: Tensor) -> Tensor:
         """Latent of every state token with return tokens removed and causal attention.
@@ -160,9 +191,30 @@ class MaskedTrajectoryModel(nn.Module):
         order = self._value_tokens[: 2 * steps]
         mask = self._causal_mask[: 2 * steps, : 2 * steps]
         encoded = self.encoder_norm(self.encoder(tokens[:, order], mask=mask, is_causal=True))
-        decoded = self.decoder(encoded + self.decoder_embedding[order], mask=mask, is_causal=True)
-        latents: Tensor = self.decoder_norm(decoded)[:, 0::2]  # state tokens: (B, K, width)
+        hidden = encoded + self.decoder_embedding[order]
+        *first, last = self.decoder.layers
+        for layer in first:
+            hidden = layer(hidden, src_mask=mask, is_causal=True)
+        # Only the state tokens' outputs are read: the last layer computes those alone
+        # (queries at the state tokens, keys and values at every token before them).
+        states_only = _layer_rows(last, hidden, slice(0, None, 2), mask[0::2])
+        latents: Tensor = self.decoder_norm(states_only)  # (B, K, width)
         return latents
+
+
+def _layer_rows(layer: nn.Module, x: Tensor, rows: slice, mask: Tensor | None) -> Tensor:
+    """A pre-norm :class:`nn.TransformerEncoderLayer` (as :func:`transformer_blocks`
+    builds it) evaluated at the token ``rows`` only: the same function of ``x`` as
+    ``layer(x, src_mask=full mask)[:, rows]`` with ``mask`` = the full mask's ``rows``
+    (None: no mask), without computing the other rows' attention and MLP."""
+    assert isinstance(layer, nn.TransformerEncoderLayer) and layer.norm_first
+    normed = layer.norm1(x)
+    attended = layer.self_attn(normed[:, rows], normed, normed, attn_mask=mask, need_weights=False)[
+        0
+    ]
+    out: Tensor = x[:, rows] + layer.dropout1(attended)
+    feed = layer.linear2(layer.dropout(layer.activation(layer.linear1(layer.norm2(out)))))
+    return out + layer.dropout2(feed)  # type: ignore[no-any-return]
 
 
 # ---------------------------------------------------------------------- masks

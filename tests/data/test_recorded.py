@@ -22,6 +22,7 @@ from doctor_rl.data.recorded import (
     before_build,
     differing,
     installed_versions,
+    packages_for,
     recorded_build,
 )
 
@@ -51,12 +52,21 @@ def test_constraints_file_pins_every_data_package_to_its_recorded_version() -> N
 
 
 def test_recorded_hashes_are_the_ones_the_result_files_hold() -> None:
+    """Each recorded hash is in the result file it names, with the versions it names
+    (a build_locomotion / build_maze2d file, or a check_build_hashes file, one row per
+    package set it was rebuilt under)."""
     for build in RECORDED_BUILDS:
         result = json.loads((ROOT / build.source).read_text())
         rows = [r for r in result["rows"] if r["task"] == build.task and r["steps"] == build.steps]
-        assert [r["content_hash"] for r in rows] == [build.content_hash], build.task
-        versions = result["package_versions"]
-        assert not differing(versions, build), (build.task, versions)
+        assert rows, build.task
+        for row in rows:
+            assert row.get("content_hash", row.get("rebuilt_hash")) == build.content_hash
+            versions = row.get("installed_versions", result.get("package_versions"))
+            assert not differing(versions, build), (build.task, versions)
+        recorded = [r.get("installed_versions", result.get("package_versions")) for r in rows]
+        assert any(
+            all(v[k] == RECORDED_VERSIONS[k] for k in packages_for(build.task)) for v in recorded
+        )
 
 
 def _with(monkeypatch: pytest.MonkeyPatch, **versions: str) -> None:

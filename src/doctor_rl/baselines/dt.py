@@ -96,7 +96,9 @@ class BatchedDTPolicy(ReturnConditionedHistory):
         )
 
     @torch.no_grad()
-    def act(self, observations: np.ndarray) -> np.ndarray:
+    def act(self, observations: np.ndarray, active: np.ndarray | None = None) -> np.ndarray:
+        """``active`` is accepted and not used: DT's one causal pass per step is cheap, and
+        computing every row keeps its batch (and so its last digits) the same."""
         self._record_state(observations)
         returns, states, actions, timesteps, p = self.window(next(self.model.parameters()).device)
         predicted: np.ndarray = self.model(returns, states, actions, timesteps)[:, p].cpu().numpy()

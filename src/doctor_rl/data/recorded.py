@@ -138,6 +138,15 @@ RECORDED_BUILDS: tuple[RecordedBuild, ...] = (
         # contacts; Hopper's differ after one chunk).
         also_reproduced_with={"mujoco": ("4.1.0",)},
     ),
+    RecordedBuild(
+        "maze2d-medium",
+        0,
+        2_000_000,
+        "bb3248de3e189d91ad92ed4eb5d119aee65cb862b3f58aa56c433e72839772dc",
+        "docs/results/build_hashes_check_maze2d.json",
+        # built with MuJoCo 4.0.1 and 4.1.0 on 2026-12-16: the same hash
+        also_reproduced_with={"mujoco": ("4.1.0",)},
+    ),
 )
 
 
