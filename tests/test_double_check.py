@@ -15,7 +15,7 @@ from doctor_rl.agent import Agent
 from doctor_rl.cli import app
 from doctor_rl.config import preset
 from doctor_rl.data.dataset import EpisodeDataset
-from doctor_rl.double_check import DoubleCheckConfig, candidate_return_windows
+from doctor_rl.double_check import BatchedDoctorPolicy, DoubleCheckConfig, candidate_return_windows
 from doctor_rl.envs import make_env
 from doctor_rl.evaluate import evaluate, evaluate_targets
 from doctor_rl.train import Trainer
@@ -298,3 +298,42 @@ def test_quickstart_writes_table_and_plot(minari_root: Path, tmp_path: Path) -> 
     assert (out / "quickstart.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     assert "| above max |" in format_table(summary)
     assert json.loads((out / "quickstart.json").read_text())["rows"] == summary["rows"]
+
+
+@pytest.mark.parametrize("mode", ["alignment", "boltzmann", "random"])
+def test_ended_episodes_cost_nothing_and_change_no_other_episode(agent: Agent, mode: str) -> None:
+    """Skipping the environments whose episode has ended leaves every running one's
+    actions exactly as they are with all computed (each draws from its own stream)."""
+    config = DoubleCheckConfig(num_candidates=8, return_window=2.0, mode=mode, beta=3.0)
+    targets = np.array([3.0, 5.0, 7.0, 9.0])
+    every = agent.batched_policy(targets, config, seed=4)
+    skipping = agent.batched_policy(targets, config, seed=4)
+    assert isinstance(skipping, BatchedDoctorPolicy)
+    rows: list[int] = []
+    predict = skipping.doctor.transformer.predict_at
+
+    def counted(returns: torch.Tensor, *args: object) -> dict[str, torch.Tensor]:
+        rows.append(returns.shape[0])
+        return predict(returns, *args)  # type: ignore[arg-type]
+
+    skipping.doctor.transformer.predict_at = counted  # type: ignore[method-assign]
+    rng = np.random.default_rng(0)
+    active = np.ones(4, dtype=bool)
+    try:
+        for step in range(10):
+            if step == 3:
+                active[1] = False
+            if step == 6:
+                active[[0, 3]] = False  # one left: computed with one other row (see _rows)
+            obs = rng.normal(size=(4, 4)).astype(np.float32)
+            everything, skipped = every.act(obs), skipping.act(obs, active)
+            np.testing.assert_array_equal(skipped[active], everything[active])
+            assert not skipped[~active].any()
+            rewards = rng.uniform(0, 1, size=4) * active
+            every.observe(rewards)
+            skipping.observe(rewards)
+    finally:
+        del skipping.doctor.transformer.predict_at
+    # Both policies share the agent's model: its calls alternate, all-computing first.
+    assert rows[0::2] == [32] * 10
+    assert rows[1::2] == [32] * 3 + [24] * 3 + [16] * 4

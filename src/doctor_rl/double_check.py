@@ -326,6 +326,8 @@ class BatchedDoctorPolicy(ReturnConditionedHistory):
             chosen = self._choose(rows, q, candidates, target)
         all_actions = candidate_actions.view(rows.size, n, -1).cpu().numpy()
         picked[rows] = all_actions[np.arange(rows.size), chosen]
+        if active is not None:
+            picked[~np.asarray(active, dtype=bool)] = 0.0  # a row computed only as padding
         self._remember(rows, candidates, q, chosen, all_actions)
         self._record_action(picked)
         return picked
