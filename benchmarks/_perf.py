@@ -85,22 +85,31 @@ def write_report() -> None:
         "on the same machine in the same run; *fraction* = floor / measured step time.",
         "",
     ]
-    train = RESULTS / "perf_train_step.json"
+    for suffix, title in (("", "Training step"), ("_before", "Training step, before")):
+        lines += _train_section(RESULTS / f"perf_train_step{suffix}.json", title)
+    for suffix, title in (("", "Double-check step"), ("_before", "Double-check step, before")):
+        lines += _check_section(RESULTS / f"perf_double_check{suffix}.json", title)
+    lines += _targets()
+    (RESULTS / "perf.md").write_text("\n".join(lines) + "\n")
+
+
+def _train_section(train: Path, title: str) -> list[str]:
+    lines: list[str] = []
     if train.exists():
         data = json.loads(train.read_text())
         lines += [
-            "## Training step",
+            f"## {title}",
             "",
             f"`{data['command']}` — {data['machine']}, {data['code_version']}",
             "",
-            "| preset | task | method | precision | width | batch | K | step s (median) | samples/s | GFLOP/step | achieved TFLOP/s | matmul floor s | fraction |",
-            "|---|---|---|---|---|---|---|---|---|---|---|---|---|",
+            "| preset | task | method | precision | width | batch | K | step s (median) | fastest s | samples/s | GFLOP/step | achieved TFLOP/s | matmul floor s | fraction |",
+            "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",
         ]
         for r in data["rows"]:
             lines.append(
                 f"| {r['preset']} | {r.get('task', '')} | {r.get('method', 'doctor')} | {r['precision']} | "
                 f"{r['width']} | {r['batch']} | {r['context']} | "
-                f"{r['step_s']:.3f} | {r['samples_per_s']:.0f} | {r['gflop']:.1f} | {r['tflops']:.3f} | "
+                f"{r['step_s']:.3f} | {r.get('step_s_min', float('nan')):.3f} | {r['samples_per_s']:.0f} | {r['gflop']:.1f} | {r['tflops']:.3f} | "
                 f"{r['floor_s']:.3f} | {r['fraction']:.0%} |"
             )
         if data.get("doctor_over_mtm"):
@@ -108,19 +117,25 @@ def write_report() -> None:
                 "",
                 "Doctor's step over MTM's (same shapes, same run; target ≤ 1.5×):",
                 "",
-                "| preset | task | precision | Doctor / MTM |",
-                "|---|---|---|---|",
+                "| preset | task | precision | Doctor / MTM (medians) | (fastest steps) |",
+                "|---|---|---|---|---|",
             ]
             for r in data["doctor_over_mtm"]:
+                fastest = r.get("ratio_of_fastest")
                 lines.append(
-                    f"| {r['preset']} | {r['task']} | {r['precision']} | {r['ratio']:.2f}× |"
+                    f"| {r['preset']} | {r['task']} | {r['precision']} | {r['ratio']:.2f}× | "
+                    + (f"{fastest:.2f}× |" if fastest is not None else "— |")
                 )
         lines.append("")
-    check = RESULTS / "perf_double_check.json"
+    return lines
+
+
+def _check_section(check: Path, title: str) -> list[str]:
+    lines: list[str] = []
     if check.exists():
         data = json.loads(check.read_text())
         lines += [
-            "## Double-check step",
+            f"## {title}",
             "",
             f"`{data['command']}` — {data['machine']}, {data['code_version']}",
             "",
@@ -133,14 +148,17 @@ def write_report() -> None:
                 f"{1000 * r['latency_s']:.1f} | {r['gflop']:.2f} | {1000 * r['floor_s']:.1f} | {r['fraction']:.0%} |"
             )
         lines.append("")
-    lines += [
+    return lines
+
+
+def _targets() -> list[str]:
+    return [
         "## Targets",
         "",
-        "Issue targets: the paper-width training step at ≥ 50% of its matmul floor rate; the",
-        "N = 300 double-check step at ≥ 67%. The tables above say where we stand (eager PyTorch,",
-        "no torch.compile). Known costs: three transformer passes per training step",
-        "(reconstruction, value pass, EMA-target value pass), dropout's random numbers, and",
-        "element-wise work (LayerNorm, GELU, softmax) that the matmul floor does not count.",
+        "Issue 22's targets (ratios in one run): Doctor's step ≤ 1.5× MTM's at width 512 /",
+        "batch 1024 and at width 128 / batch 64; ≥ 40% of the matmul floor at width 512 bf16,",
+        "≥ 25% at width 128; the N = 300 double check at width 512 ≥ 50% of its floor. The",
+        "tables above say where we stand (eager PyTorch, no torch.compile). The *before* tables",
+        "were measured on the same host in the same sitting, with the code named in them.",
         "",
     ]
-    (RESULTS / "perf.md").write_text("\n".join(lines) + "\n")

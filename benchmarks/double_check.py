@@ -42,6 +42,9 @@ def main() -> None:
     parser.add_argument("--envs", type=int, default=1)
     parser.add_argument("--context", type=int, default=4)
     parser.add_argument("--repeats", type=int, default=5)
+    parser.add_argument("--candidates", nargs="+", type=int, default=[1, 10, 100, 300])
+    parser.add_argument("--precisions", nargs="+", default=["fp32", "bf16"])
+    parser.add_argument("--out", type=Path, default=RESULTS / "perf_double_check.json")
     args = parser.parse_args()
     obs_dim, act_dim, k = 11, 3, args.context
     norm = Normalization([0.0] * obs_dim, [1.0] * obs_dim, 1.0, 0.0, 1.0, 0.5)
@@ -50,8 +53,8 @@ def main() -> None:
         doctor = Doctor(
             obs_dim, act_dim, k, ModelConfig(width=width, value_width=width), "causal"
         ).eval()
-        for bf16 in (False, True):
-            for n in (1, 10, 100, 300):
+        for bf16 in (p == "bf16" for p in args.precisions):
+            for n in args.candidates:
                 policy = BatchedDoctorPolicy(
                     doctor,
                     norm,
@@ -98,8 +101,9 @@ def main() -> None:
         "code_version": code_version(),
         "rows": rows,
     }
-    write_json(RESULTS / "perf_double_check.json", payload)
-    write_report()
+    write_json(args.out, payload)
+    if args.out.parent == RESULTS:
+        write_report()
 
 
 if __name__ == "__main__":

@@ -8,7 +8,8 @@ not depend on the data's values): one full step each (Doctor: reconstruction pas
 pass, EMA-target pass, backward, both optimizers, EMA update; MTM: reconstruction and
 backward; DT: its causal pass and backward). The methods' steps are interleaved, round by
 round, so a change in the machine's speed hits all of them alike; the table reports each
-method's median and the ratio Doctor / MTM of the medians. The masks follow the same seeded
+method's median and fastest step and the ratio Doctor / MTM of both (the fastest is the
+one a busy neighbour hit least: this host's speed varies by 2–3× from minute to minute). The masks follow the same seeded
 sequence for Doctor and MTM. Writes docs/results/perf_train_step.json and regenerates
 docs/results/perf.md. Run on an otherwise idle machine.
 """
@@ -89,6 +90,7 @@ def main() -> None:
             for method, (trainer, shapes, flops) in trainers.items():
                 config = trainer.config
                 step_s = float(np.median(times[method]))
+                fastest = float(np.min(times[method]))  # least hit by a busy neighbour
                 matmul_flops, floor_s = bf16_floor_seconds(shapes)
                 row = {
                     "preset": name,
@@ -99,6 +101,7 @@ def main() -> None:
                     "batch": config.batch_size,
                     "context": config.resolved_context(),
                     "step_s": step_s,
+                    "step_s_min": fastest,
                     "step_s_all": [round(t, 4) for t in times[method]],
                     "samples_per_s": config.batch_size / step_s,
                     "gflop": flops / 1e9,
@@ -131,7 +134,16 @@ def ratios(rows: list[dict[str, object]]) -> list[dict[str, object]]:
         mtm = by.get((name, task, precision, "mtm"))
         if method == "doctor" and mtm is not None:
             ratio = float(row["step_s"]) / float(mtm["step_s"])  # type: ignore[arg-type]
-            out.append({"preset": name, "task": task, "precision": precision, "ratio": ratio})
+            by_min = float(row["step_s_min"]) / float(mtm["step_s_min"])  # type: ignore[arg-type]
+            out.append(
+                {
+                    "preset": name,
+                    "task": task,
+                    "precision": precision,
+                    "ratio": ratio,
+                    "ratio_of_fastest": by_min,
+                }
+            )
     return out
 
 

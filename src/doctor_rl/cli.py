@@ -34,12 +34,60 @@ EXIT_BAD_INPUT = 2
 EVAL_MODES = ("alignment", "max", "random", "offset")
 
 
+# Every command's numeric options, checked by name before the command runs (one rule
+# per name, whatever the command): counts are at least 1, seeds at least 0, and every
+# float is finite. Ranges that depend on the option (a discount in (0, 1], β ≥ 0, …)
+# are checked where the value is used (TrainConfig, DoubleCheckConfig).
+_AT_LEAST = {
+    "seed": 0,
+    "warmup": 0,
+    "updates_per_episode": 0,
+    **{
+        name: 1
+        for name in (
+            "steps",
+            "seeds",
+            "episodes",
+            "eval_episodes",
+            "num_candidates",
+            "eval_num_candidates",
+            "num_targets",
+            "threads",
+            "policy_steps",
+            "checkpoint_every",
+            "dataset_steps",
+            "env_steps",
+            "eval_every",
+            "td_steps",
+            "repeats",
+        )
+    },
+}
+
+
+def check_options(options: dict[str, Any]) -> None:
+    """Refuse, in one line naming the option, a count below its minimum or a float that
+    is NaN or infinite (``--target-return nan`` would run and write NaN into a JSON)."""
+    import math
+
+    for name, value in options.items():
+        flag = "--" + name.replace("_", "-")
+        if isinstance(value, bool) or value is None:
+            continue
+        if isinstance(value, float) and not math.isfinite(value):
+            raise ValueError(f"{flag} must be a finite number, got {value}")
+        least = _AT_LEAST.get(name)
+        if isinstance(value, int) and least is not None and value < least:
+            raise ValueError(f"{flag} must be at least {least}, got {value}")
+
+
 def _clean_errors(func: F) -> F:
     """Turn the errors a user can cause into one line on stderr and exit status 2."""
 
     @wraps(func)
     def wrapper(*args: Any, **kwargs: Any) -> Any:
         try:
+            check_options(kwargs)
             return func(*args, **kwargs)
         except DatasetError as exc:
             typer.echo(f"error: {exc}", err=True)

@@ -54,6 +54,29 @@ class DoubleCheckConfig:
     bf16: bool = False
 
     def __post_init__(self) -> None:
+        import math
+        from typing import get_args
+
+        def refuse(field: str, value: object, allowed: str) -> None:
+            raise ValueError(f"DoubleCheckConfig.{field} must be {allowed}, got {value!r}")
+
+        if self.mode not in get_args(SelectionMode):
+            refuse("mode", self.mode, f"one of {', '.join(get_args(SelectionMode))}")
+        if self.candidate_history not in get_args(CandidateHistory):
+            choices = ", ".join(get_args(CandidateHistory))
+            refuse("candidate_history", self.candidate_history, f"one of {choices}")
+        if isinstance(self.num_candidates, bool) or self.num_candidates < 1:
+            refuse("num_candidates", self.num_candidates, "an integer ≥ 1")
+        if self.return_window is not None and not (
+            math.isfinite(self.return_window) and self.return_window > 0
+        ):
+            refuse("return_window", self.return_window, "a finite number > 0 (or None)")
+        if not (math.isfinite(self.return_window_fraction) and self.return_window_fraction >= 0):
+            refuse("return_window_fraction", self.return_window_fraction, "finite and ≥ 0")
+        if not (math.isfinite(self.beta) and self.beta >= 0):
+            refuse("beta", self.beta, "finite and ≥ 0")
+        if not math.isfinite(self.target_offset):
+            refuse("target_offset", self.target_offset, "a finite number")
         if not self.values and self.num_candidates != 1:
             raise ValueError("without values (MTM) there is nothing to choose by: use N = 1")
         if self.target_offset != 0 and self.mode != "offset":
