@@ -78,6 +78,11 @@ def test_every_command_is_guarded_and_every_int_option_has_a_minimum() -> None:
         (["finetune", "RUN", "--beta", "nan", "--out", "OUT"], "--beta must be a finite number"),
         (["benchmark", "--seeds", "0", "--out", "OUT"], "--seeds must be at least 1, got 0"),
         (["benchmark", "--steps", "-3", "--out", "OUT"], "--steps must be at least 1, got -3"),
+        (["train", "--task", "maze2d-umaze", "--out", ""], "--out must not be empty"),
+        (
+            ["train", "--task", "maze2d-umaze", "--dataset", " ", "--out", "OUT"],
+            "--dataset must not be empty",
+        ),
     ],
 )
 def test_bad_numbers_are_refused_in_one_line_and_leave_nothing(

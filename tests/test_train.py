@@ -117,6 +117,9 @@ def test_existing_run_needs_resume_and_same_config(
         _trainer(tiny_maze, run).train()
     with pytest.raises(ValueError, match="differs"):
         _trainer(tiny_maze, run, batch_size=4).train(resume=True)
+    # The error names what differs (a --seed or --task given to --resume is not ignored).
+    with pytest.raises(ValueError, match=r"seed: 0 in the run, 7 asked"):
+        _trainer(tiny_maze, run, seed=7).train(resume=True)
 
 
 def test_learning_rate_schedule() -> None:

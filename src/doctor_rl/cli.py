@@ -65,15 +65,23 @@ _AT_LEAST = {
 }
 
 
+# Text options that name a place or a thing: an empty one would silently mean the current
+# folder (``--out ""``) or the default dataset (``--dataset ""``).
+_NOT_EMPTY = ("out", "dataset", "task", "tasks", "methods", "run", "spec")
+
+
 def check_options(options: dict[str, Any]) -> None:
-    """Refuse, in one line naming the option, a count below its minimum or a float that
-    is NaN or infinite (``--target-return nan`` would run and write NaN into a JSON)."""
+    """Refuse, in one line naming the option, a count below its minimum, a float that is
+    NaN or infinite (``--target-return nan`` would run and write NaN into a JSON), or an
+    empty folder / dataset / task name."""
     import math
 
     for name, value in options.items():
         flag = "--" + name.replace("_", "-")
         if isinstance(value, bool) or value is None:
             continue
+        if isinstance(value, str) and name in _NOT_EMPTY and not value.strip():
+            raise ValueError(f"{flag} must not be empty")
         if isinstance(value, float) and not math.isfinite(value):
             raise ValueError(f"{flag} must be a finite number, got {value}")
         least = _AT_LEAST.get(name)

@@ -188,10 +188,16 @@ class Trainer:
             saved = TrainConfig.load(self.run_dir / "config.json")
             # What a resume may change: the budget and how the run is executed / logged.
             free = {"steps": 0, "threads": None, "tensorboard": False, "log_every": 0}
-            if {**saved.to_dict(), **free} != {**self.config.to_dict(), **free}:
+            before, now = {**saved.to_dict(), **free}, {**self.config.to_dict(), **free}
+            if before != now:
+                differ = "; ".join(
+                    f"{k}: {before.get(k)!r} in the run, {now.get(k)!r} asked"
+                    for k in sorted(set(before) | set(now))
+                    if before.get(k) != now.get(k)
+                )
                 raise ValueError(
-                    f"{self.run_dir}/config.json differs from this run's config; resume with the "
-                    "same config (only --steps and the thread count may change)"
+                    f"{self.run_dir}/config.json differs from this run's config ({differ}); "
+                    "resume with the same config (only --steps and the thread count may change)"
                 )
             recorded = json.loads((self.run_dir / "dataset.json").read_text())["content_hash"]
             if dataset_record["content_hash"] != recorded:
