@@ -19,7 +19,7 @@ import numpy as np
 import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from _perf import RESULTS, MatmulShapes, bf16_floor_seconds, machine, timed, write_report
+from _perf import RESULTS, MatmulShapes, floor_seconds, machine, timed, write_report
 from doctor_rl.config import ModelConfig
 from doctor_rl.doctor import Doctor, Normalization
 from doctor_rl.double_check import BatchedDoctorPolicy, DoubleCheckConfig
@@ -82,7 +82,9 @@ def main() -> None:
                 with FlopCounterMode(display=False) as counter:
                     step()
                 torch.backends.mha.set_fastpath_enabled(True)
-                _, floor_s = bf16_floor_seconds(recorder.shapes)
+                _, floor_s = floor_seconds(
+                    recorder.shapes, torch.bfloat16 if bf16 else torch.float32
+                )
                 row = {
                     "width": width,
                     "envs": args.envs,

@@ -25,7 +25,7 @@ import numpy as np
 import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from _perf import RESULTS, MatmulShapes, bf16_floor_seconds, machine, timed, write_report
+from _perf import RESULTS, MatmulShapes, floor_seconds, machine, timed, write_report
 from doctor_rl.config import preset
 from doctor_rl.data.dataset import Episode, EpisodeDataset
 from doctor_rl.files import write_json
@@ -91,7 +91,9 @@ def main() -> None:
                 config = trainer.config
                 step_s = float(np.median(times[method]))
                 fastest = float(np.min(times[method]))  # least hit by a busy neighbour
-                matmul_flops, floor_s = bf16_floor_seconds(shapes)
+                matmul_flops, floor_s = floor_seconds(
+                    shapes, torch.bfloat16 if precision == "bf16" else torch.float32
+                )
                 row = {
                     "preset": name,
                     "task": task,
