@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import math
 import sys
 from collections.abc import Callable
 from functools import wraps
@@ -74,8 +75,6 @@ def check_options(options: dict[str, Any]) -> None:
     """Refuse, in one line naming the option, a count below its minimum, a float that is
     NaN or infinite (``--target-return nan`` would run and write NaN into a JSON), or an
     empty folder / dataset / task name."""
-    import math
-
     for name, value in options.items():
         flag = "--" + name.replace("_", "-")
         if isinstance(value, bool) or value is None:

@@ -18,8 +18,9 @@ the inference view the model is trained on.
 
 from __future__ import annotations
 
+import math
 from dataclasses import asdict, dataclass
-from typing import Any
+from typing import Any, get_args
 
 import numpy as np
 import torch
@@ -54,9 +55,6 @@ class DoubleCheckConfig:
     bf16: bool = False
 
     def __post_init__(self) -> None:
-        import math
-        from typing import get_args
-
         def refuse(field: str, value: object, allowed: str) -> None:
             raise ValueError(f"DoubleCheckConfig.{field} must be {allowed}, got {value!r}")
 

@@ -133,12 +133,9 @@ class MaskedTrajectoryModel(nn.Module):
         does), at least one. Returns predictions of ``returns (B, K)``, ``states``,
         ``actions`` and the decoder ``latents (B, K, 3, width)``.
         """
-        tokens = self.embed(returns, states, actions, timesteps)
-        batch, length, width = tokens.shape
-        encoded = self.encoder_norm(self.encoder(tokens[:, visible]))
-        full = self.mask_token.to(encoded.dtype).expand(batch, length, width).clone()
-        full[:, visible] = encoded
-        decoded = self.decoder_norm(self.decoder(full + self.decoder_embedding[:length]))
+        hidden = self._decoder_input(returns, states, actions, timesteps, visible)
+        batch, length, width = hidden.shape
+        decoded = self.decoder_norm(self.decoder(hidden))
         latents = decoded.reshape(batch, length // NUM_MODALITIES, NUM_MODALITIES, width)
         return {
             "returns": self.return_head(latents[:, :, RETURN]).squeeze(-1),
@@ -161,18 +158,10 @@ class MaskedTrajectoryModel(nn.Module):
         token (B, width). The decoder's last layer and the heads run at those two tokens
         alone (the double check calls this on E·N windows per step); the values equal
         ``forward``'s at ``position``."""
-        tokens = self.embed(returns, states, actions, timesteps)
-        batch, length, width = tokens.shape
-        encoded = self.encoder_norm(self.encoder(tokens[:, visible]))
-        full = self.mask_token.to(encoded.dtype).expand(batch, length, width).clone()
-        full[:, visible] = encoded
-        hidden = full + self.decoder_embedding[:length]
-        *first, last = self.decoder.layers
-        for layer in first:
-            hidden = layer(hidden)
+        hidden = self._decoder_input(returns, states, actions, timesteps, visible)
         state, action = token_index(position, STATE), token_index(position, ACTION)
         rows = slice(int(state), int(action) + 1)  # the two tokens are adjacent
-        decoded = self.decoder_norm(_layer_rows(last, hidden, rows, None))
+        decoded = self._decode_rows(hidden, rows, None)
         return {
             "actions": torch.tanh(self.action_head(decoded[:, 1])),
             "state_latents": decoded[:, 0],
@@ -191,15 +180,33 @@ class MaskedTrajectoryModel(nn.Module):
         order = self._value_tokens[: 2 * steps]
         mask = self._causal_mask[: 2 * steps, : 2 * steps]
         encoded = self.encoder_norm(self.encoder(tokens[:, order], mask=mask, is_causal=True))
-        hidden = encoded + self.decoder_embedding[order]
-        *first, last = self.decoder.layers
-        for layer in first:
-            hidden = layer(hidden, src_mask=mask, is_causal=True)
         # Only the state tokens' outputs are read: the last layer computes those alone
         # (queries at the state tokens, keys and values at every token before them).
-        states_only = _layer_rows(last, hidden, slice(0, None, 2), mask[0::2])
-        latents: Tensor = self.decoder_norm(states_only)  # (B, K, width)
-        return latents
+        return self._decode_rows(encoded + self.decoder_embedding[order], slice(0, None, 2), mask)
+
+    # ------------------------------------------------------------------ shared pieces
+    def _decoder_input(
+        self, returns: Tensor, states: Tensor, actions: Tensor, timesteps: Tensor, visible: Tensor
+    ) -> Tensor:
+        """The reconstruction pass up to the decoder: the ``visible`` tokens encoded, a
+        mask token at every other place, plus the decoder's position embedding."""
+        tokens = self.embed(returns, states, actions, timesteps)
+        batch, length, width = tokens.shape
+        encoded = self.encoder_norm(self.encoder(tokens[:, visible]))
+        full = self.mask_token.to(encoded.dtype).expand(batch, length, width).clone()
+        full[:, visible] = encoded
+        return full + self.decoder_embedding[:length]
+
+    def _decode_rows(self, hidden: Tensor, rows: slice, mask: Tensor | None) -> Tensor:
+        """The decoder (and its final norm) read at the token ``rows`` only: every layer but
+        the last on all tokens, the last at ``rows`` (:func:`_layer_rows`). ``mask``: the
+        causal mask of the value pass, or None (the reconstruction pass)."""
+        *first, last = self.decoder.layers
+        for layer in first:
+            hidden = layer(hidden, src_mask=mask, is_causal=mask is not None)
+        rows_mask = None if mask is None else mask[rows]
+        decoded: Tensor = self.decoder_norm(_layer_rows(last, hidden, rows, rows_mask))
+        return decoded
 
 
 def _layer_rows(layer: nn.Module, x: Tensor, rows: slice, mask: Tensor | None) -> Tensor:

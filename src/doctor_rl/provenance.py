@@ -21,14 +21,19 @@ _TRACKED_PACKAGES = (
 )
 
 
-def package_versions(extra: tuple[str, ...] = ()) -> dict[str, str]:
-    versions = {"doctor-rl": doctor_rl.__version__}
-    for name in (*_TRACKED_PACKAGES, *extra):
+def versions_of(names: tuple[str, ...]) -> dict[str, str]:
+    """Each installed distribution's version, "not installed" where it is missing."""
+    versions = {}
+    for name in names:
         try:
             versions[name] = metadata.version(name)
         except metadata.PackageNotFoundError:
             versions[name] = "not installed"
     return versions
+
+
+def package_versions(extra: tuple[str, ...] = ()) -> dict[str, str]:
+    return {"doctor-rl": doctor_rl.__version__, **versions_of((*_TRACKED_PACKAGES, *extra))}
 
 
 def _git(*args: str) -> str:

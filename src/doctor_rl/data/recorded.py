@@ -15,7 +15,8 @@ from __future__ import annotations
 
 from collections.abc import Mapping
 from dataclasses import dataclass, field
-from importlib import metadata
+
+from doctor_rl.provenance import versions_of
 
 # The packages whose versions change a build's bytes (physics, environments, the
 # behaviour learner and its tensors, random streams). Minari and h5py store the arrays
@@ -151,13 +152,7 @@ RECORDED_BUILDS: tuple[RecordedBuild, ...] = (
 
 
 def installed_versions(packages: tuple[str, ...] = DATA_PACKAGES) -> dict[str, str]:
-    versions = {}
-    for name in packages:
-        try:
-            versions[name] = metadata.version(name)
-        except metadata.PackageNotFoundError:
-            versions[name] = "not installed"
-    return versions
+    return versions_of(packages)
 
 
 def packages_for(task: str) -> tuple[str, ...]:
