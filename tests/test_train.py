@@ -241,7 +241,8 @@ def test_config_refuses_bad_values_where_it_is_built(
     """Validated once, at construction: presets, config.json files and the CLI alike."""
     with pytest.raises(ValueError, match=message):
         preset("tiny", **{field: value})
-    with pytest.raises(ValueError, match=message):
+    # From JSON, the type check may answer first ("lr must be a finite number, got NaN").
+    with pytest.raises(ValueError, match=rf"config: {field} must be"):
         TrainConfig.from_dict(preset("tiny").to_dict() | {field: value})
 
 

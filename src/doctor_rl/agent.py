@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import json
 from dataclasses import replace
 from pathlib import Path
 from typing import Any
@@ -19,6 +18,7 @@ from doctor_rl.double_check import (
     DoubleCheckConfig,
     ReturnConditionedHistory,
 )
+from doctor_rl.run_folder import check_run_task, read_dataset_record
 from doctor_rl.tasks import Task, get_task
 from doctor_rl.train import build_model
 
@@ -55,9 +55,10 @@ class Agent:
                 )
             checkpoint = found
         config = TrainConfig.load(run_dir / "config.json")
-        normalization = Normalization(**json.loads((run_dir / "normalization.json").read_text()))
-        dataset_record = json.loads((run_dir / "dataset.json").read_text())
         task = get_task(config.task)
+        dataset_record = read_dataset_record(run_dir)
+        check_run_task(run_dir, config.task, config.dataset, dataset_record)
+        normalization = Normalization.load(run_dir / "normalization.json", task.obs_dim)
         model, _, _ = build_model(config, task.obs_dim, task.act_dim, config.resolved_context())
         load_weights(checkpoint, model)
         model.to(device)

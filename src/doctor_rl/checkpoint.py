@@ -15,20 +15,23 @@ an interrupted save never leaves a half-written checkpoint in use.
 
 from __future__ import annotations
 
-import json
+import re
 import shutil
 from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
+import safetensors
 import torch
 from safetensors.torch import load_file, save_file
 from torch import nn
 from torch.optim import Optimizer
 
 from doctor_rl.files import write_json, write_text_atomic
+from doctor_rl.records import RecordError, read_json_object
 
 LATEST = "LATEST"
+_STEP_FOLDER = re.compile(r"step_\d{8}")
 
 
 def optimizer_tensors(
@@ -57,6 +60,16 @@ def restore_optimizer(
             state.setdefault(int(param_id), {})[entry] = value
     for param_id, entries in meta["scalars"].items():
         state.setdefault(int(param_id), {}).update(entries)
+    params = [p for group in optimizer.param_groups for p in group["params"]]
+    for index, entries in state.items():
+        if not 0 <= index < len(params):
+            raise ValueError(f"state for parameter {index}, the model has {len(params)}")
+        for entry, value in entries.items():
+            if torch.is_tensor(value) and value.dim() and value.shape != params[index].shape:
+                raise ValueError(
+                    f"{name}.{index}.{entry} has shape {tuple(value.shape)}, "
+                    f"its parameter {tuple(params[index].shape)}"
+                )
     groups = meta["param_groups"]
     for group in groups:
         if "betas" in group:
@@ -112,16 +125,66 @@ def latest_checkpoint(run_dir: Path) -> Path | None:
     pointer = run_dir / "checkpoints" / LATEST
     if not pointer.is_file():
         return None
-    folder = run_dir / "checkpoints" / pointer.read_text().strip()
+    name = pointer.read_text().strip()
+    if not _STEP_FOLDER.fullmatch(name):
+        raise RecordError(f"{pointer}: must name a checkpoint folder step_NNNNNNNN, got {name!r}")
+    folder = run_dir / "checkpoints" / name
     if not (folder / "state.json").is_file():
         raise FileNotFoundError(f"{pointer} names {folder.name}, which is incomplete or missing")
     return folder
 
 
-def load_weights(folder: Path, module: nn.Module, prefix: str = "online") -> None:
-    tensors = load_file(str(folder / "weights.safetensors"))
+def read_tensors(path: Path) -> dict[str, torch.Tensor]:
+    """A safetensors file, or a :class:`RecordError` naming it (zero-byte, truncated,
+    random or pickled files are all refused by the safetensors header check: nothing in
+    them is executed)."""
+    if not path.is_file():
+        raise RecordError(f"{path}: missing (a checkpoint needs it)")
+    try:
+        return load_file(str(path))
+    except (safetensors.SafetensorError, OSError) as exc:
+        raise RecordError(f"{path}: not a readable safetensors file ({exc})") from None
+
+
+def check_tensors(
+    path: Path, prefix: str, tensors: dict[str, torch.Tensor], module: nn.Module
+) -> dict[str, torch.Tensor]:
+    """The tensors of ``module`` under ``prefix.`` in a weights file, checked against the
+    module before it is touched: the same names, shapes and dtypes, every value finite."""
     wanted = {k[len(prefix) + 1 :]: v for k, v in tensors.items() if k.startswith(prefix + ".")}
-    module.load_state_dict(wanted)
+    expected = module.state_dict()
+    missing = [k for k in expected if k not in wanted]
+    if missing:
+        more = f" and {len(missing) - 1} more" if len(missing) > 1 else ""
+        raise RecordError(
+            f"{path}: tensor '{prefix}.{missing[0]}'{more} missing (the run's config builds a "
+            "model that has it: the weights are from another model or damaged)"
+        )
+    unexpected = [k for k in wanted if k not in expected]
+    if unexpected:
+        raise RecordError(
+            f"{path}: tensor '{prefix}.{unexpected[0]}' is not part of the model the run's "
+            "config builds"
+        )
+    for key, value in wanted.items():
+        want = expected[key]
+        if value.shape != want.shape:
+            raise RecordError(
+                f"{path}: tensor '{prefix}.{key}' has shape {tuple(value.shape)}, the model "
+                f"the run's config builds needs {tuple(want.shape)}"
+            )
+        if value.dtype != want.dtype:
+            raise RecordError(
+                f"{path}: tensor '{prefix}.{key}' is {value.dtype}, the model needs {want.dtype}"
+            )
+        if value.is_floating_point() and not bool(torch.isfinite(value).all()):
+            raise RecordError(f"{path}: tensor '{prefix}.{key}' holds NaN or infinite values")
+    return wanted
+
+
+def load_weights(folder: Path, module: nn.Module, prefix: str = "online") -> None:
+    path = folder / "weights.safetensors"
+    module.load_state_dict(check_tensors(path, prefix, read_tensors(path), module))
 
 
 def load_checkpoint(
@@ -134,9 +197,20 @@ def load_checkpoint(
     load_weights(folder, online, "online")
     if target is not None:
         load_weights(folder, target, "target")
-    state: dict[str, Any] = json.loads((folder / "state.json").read_text())
-    tensors = load_file(str(folder / "optimizer.safetensors"))
-    for name, optimizer in optimizers.items():
-        restore_optimizer(name, optimizer, tensors, state["optimizers"][name])
-    torch.set_rng_state(tensors["rng.torch"])
+    state = read_json_object(folder / "state.json")
+    path = folder / "optimizer.safetensors"
+    tensors = read_tensors(path)
+    try:
+        for name, optimizer in optimizers.items():
+            restore_optimizer(name, optimizer, tensors, state["optimizers"][name])
+        rng = tensors["rng.torch"]
+        torch.set_rng_state(rng)
+        if not isinstance(state.get("step"), int) or state["step"] < 0:
+            raise ValueError(f"step must be a non-negative integer, got {state.get('step')!r}")
+    except KeyError as exc:
+        raise RecordError(
+            f"{folder}: the optimizer state has no entry {exc.args[0]!r} (damaged checkpoint)"
+        ) from None
+    except (ValueError, TypeError, RuntimeError) as exc:
+        raise RecordError(f"{folder}: the optimizer state does not fit the model ({exc})") from None
     return state

@@ -306,15 +306,22 @@ def data_validate(
     )
 
 
+# What tells the presets apart; `train --resume --preset X` is refused when these differ.
+_PRESET_SIZE_FIELDS = ("model", "batch_size", "context", "warmup_steps", "checkpoint_every")
+
+
 @app.command("train")
 @_clean_errors
 def train(
-    task: Annotated[str, typer.Option(help="Task name, e.g. maze2d-umaze.")] = "maze2d-umaze",
-    preset_name: Annotated[str, typer.Option("--preset", help="paper, cpu or tiny.")] = "cpu",
-    method: Annotated[str, typer.Option(help="doctor, mtm or dt.")] = "doctor",
+    task: Annotated[str | None, typer.Option(help="Task name [default: maze2d-umaze].")] = None,
+    preset_name: Annotated[
+        str | None, typer.Option("--preset", help="paper, cpu or tiny [default: cpu].")
+    ] = None,
+    method: Annotated[str | None, typer.Option(help="doctor, mtm or dt [default: doctor].")] = None,
     seed: Annotated[
-        int, typer.Option(help="Seed of sampling, masks, initialisation, dropout.")
-    ] = 0,
+        int | None,
+        typer.Option(help="Seed of sampling, masks, initialisation, dropout [default: 0]."),
+    ] = None,
     out: Annotated[
         str, typer.Option(help="Run folder (checkpoints, logs, config).")
     ] = "runs/doctor",
@@ -340,26 +347,56 @@ def train(
     from doctor_rl.train import Trainer
 
     run_dir = Path(out)
+    chosen: dict[str, Any] = {
+        "task": task,
+        "method": method,
+        "seed": seed,
+        "dataset": dataset,
+        "discount": discount,
+        "value_design": value_design,
+        "td_steps": td_steps,
+        "bf16": bf16,
+        "device": device,
+    }
     if resume and (run_dir / "config.json").is_file():
+        # The run's config is the one used; an option given that says otherwise is refused
+        # (it was silently ignored: `--resume --task other` went on training the old task).
         config = TrainConfig.load(run_dir / "config.json")
+        contradicted = [
+            f"--{key.replace('_', '-')} {value} (the run's: {getattr(config, key)})"
+            for key, value in chosen.items()
+            if value is not None and value != getattr(config, key)
+        ]
+        if preset_name is not None:
+            sizes = preset(preset_name, task=config.task, method=config.method)
+            if any(getattr(sizes, key) != getattr(config, key) for key in _PRESET_SIZE_FIELDS):
+                contradicted.append(f"--preset {preset_name} (the run's sizes are not its)")
+        if contradicted:
+            raise ValueError(
+                f"{run_dir} holds a run trained with other options: {'; '.join(contradicted)}. "
+                "Resume without them (the run's config is used) or choose another --out"
+            )
         if steps is not None:
             config.steps = steps
+        if threads is not None:
+            config.threads = threads
     else:
-        overrides: dict[str, Any] = {"seed": seed, "dataset": dataset}
-        for key, value in (
-            ("steps", steps),
-            ("discount", discount),
-            ("value_design", value_design),
-            ("td_steps", td_steps),
-            ("bf16", bf16),
-            ("threads", threads),
-            ("device", device),
-        ):
+        overrides: dict[str, Any] = {"seed": 0 if seed is None else seed, "dataset": dataset}
+        for key in ("discount", "value_design", "td_steps", "bf16", "device"):
+            if chosen[key] is not None:
+                overrides[key] = chosen[key]
+        for key, value in (("steps", steps), ("threads", threads)):
             if value is not None:
                 overrides[key] = value
+        method = method or "doctor"
         if method not in ("doctor", "mtm", "dt"):
             raise ValueError(f"--method must be doctor, mtm or dt, got {method}")
-        config = preset(preset_name, task=task, method=method, **overrides)  # type: ignore[arg-type]
+        config = preset(
+            preset_name or "cpu",
+            task=task or "maze2d-umaze",
+            method=method,  # type: ignore[arg-type]
+            **overrides,
+        )
     summary = Trainer(config, run_dir, progress=not quiet).train(resume=resume)
     checkpoint = run_dir / summary["checkpoint"]
     typer.echo(f"trained {summary['steps']} steps in {summary['wall_s']} s → {checkpoint}")

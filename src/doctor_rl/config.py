@@ -8,13 +8,13 @@ budgets; task-family defaults (context length, expectile) come from paper D.2.
 from __future__ import annotations
 
 import dataclasses
-import json
 import math
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Literal, get_args
 
 from doctor_rl.files import write_json
+from doctor_rl.records import from_record, read_json_object
 from doctor_rl.tasks import Family, get_task
 
 Method = Literal["doctor", "mtm", "dt"]
@@ -45,6 +45,25 @@ class ModelConfig:
     timestep_embedding: bool = True  # add the absolute timestep, as DT does (METHOD.md §2)
     max_timestep: int = 1000  # largest timestep the embedding covers (longer episodes clip)
     value_width: int = 512  # hidden width of the Q head (paper: one 512-wide ReLU layer)
+
+    def __post_init__(self) -> None:
+        for name in (
+            "width",
+            "encoder_layers",
+            "decoder_layers",
+            "heads",
+            "max_timestep",
+            "value_width",
+        ):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, int) or value < 1:
+                raise ValueError(f"model.{name} must be a positive integer, got {value!r}")
+        if self.width % self.heads:
+            raise ValueError(
+                f"model.width ({self.width}) must be a multiple of model.heads ({self.heads})"
+            )
+        if not (math.isfinite(self.dropout) and 0.0 <= self.dropout < 1.0):
+            raise ValueError(f"model.dropout must be in [0, 1), got {self.dropout!r}")
 
 
 @dataclass
@@ -146,30 +165,17 @@ class TrainConfig:
         return dataclasses.asdict(self)
 
     @classmethod
-    def from_dict(cls, data: dict[str, Any]) -> TrainConfig:
-        data = dict(data)
-        model = ModelConfig(**data.pop("model", {}))
-        for key in ("betas", "mask_ratios", "mask_mode_weights"):
-            if key in data:
-                data[key] = tuple(data[key])
-        retired = sorted(set(data) & set(RETIRED_FIELDS))
-        if retired:
-            raise ValueError(
-                f"config field '{retired[0]}' is from an older doctor-rl "
-                f"({RETIRED_FIELDS[retired[0]]}); retrain the run with this version"
-            )
-        known = {f.name for f in dataclasses.fields(cls)}
-        unknown = set(data) - known
-        if unknown:
-            raise ValueError(f"unknown config fields: {', '.join(sorted(unknown))}")
-        return cls(model=model, **data)
+    def from_dict(cls, data: dict[str, Any], where: str = "config") -> TrainConfig:
+        """A config from its JSON form, every field checked against its type (a run
+        folder's ``config.json`` is user input: ``where`` names it in errors)."""
+        return from_record(cls, data, where, retired=RETIRED_FIELDS)
 
     def save(self, path: Path) -> None:
         write_json(path, self.to_dict())
 
     @classmethod
     def load(cls, path: Path) -> TrainConfig:
-        return cls.from_dict(json.loads(path.read_text()))
+        return cls.from_dict(read_json_object(path), str(path))
 
 
 def preset(

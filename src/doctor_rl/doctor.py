@@ -8,7 +8,9 @@ with the checkpoint.
 
 from __future__ import annotations
 
+import math
 from dataclasses import asdict, dataclass
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -17,6 +19,7 @@ from torch import Tensor, nn
 
 from doctor_rl.config import ModelConfig, TrainConfig, ValueDesign
 from doctor_rl.model import MaskedTrajectoryModel, inference_view
+from doctor_rl.records import RecordError, from_record, read_json_object
 from doctor_rl.value import ValueHead, td_loss
 
 
@@ -55,6 +58,40 @@ class Normalization:
             return_token_min=float(tokens.min()),
             return_token_max=float(tokens.max()),
         )
+
+    def __post_init__(self) -> None:
+        if len(self.state_mean) != len(self.state_std):
+            raise ValueError(
+                f"state_mean has {len(self.state_mean)} entries, state_std {len(self.state_std)}"
+            )
+        if not all(math.isfinite(v) for v in self.state_mean):
+            raise ValueError("state_mean holds NaN or infinite values")
+        if not all(math.isfinite(v) and v > 0 for v in self.state_std):
+            raise ValueError("state_std must be finite and positive (states are divided by it)")
+        if not (math.isfinite(self.return_scale) and self.return_scale > 0):
+            raise ValueError(
+                f"return_scale must be finite and positive (returns are divided by it), "
+                f"got {self.return_scale!r}"
+            )
+        if self.max_timestep < 0:
+            raise ValueError(f"max_timestep must be at least 0, got {self.max_timestep}")
+        low, high = self.return_token_min, self.return_token_max
+        if (low is None) != (high is None) or (low is not None and high is not None and low > high):
+            raise ValueError(
+                f"return_token_min ({low}) and return_token_max ({high}) must both be set, "
+                "with min ≤ max, or both be null"
+            )
+
+    @classmethod
+    def load(cls, path: Path, obs_dim: int) -> Normalization:
+        """A run folder's ``normalization.json``, checked against the task's state size."""
+        norm = from_record(cls, read_json_object(path), str(path))
+        if len(norm.state_mean) != obs_dim:
+            raise RecordError(
+                f"{path}: state_mean has {len(norm.state_mean)} entries, the task's "
+                f"observations have {obs_dim}"
+            )
+        return norm
 
     def to_dict(self) -> dict[str, Any]:
         return asdict(self)

@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import copy
 import csv
-import json
 import math
 import time
 from pathlib import Path
@@ -28,6 +27,8 @@ from doctor_rl.doctor import Doctor, Normalization, ema_update, joint_loss, valu
 from doctor_rl.files import write_json
 from doctor_rl.model import sample_training_mask
 from doctor_rl.provenance import code_version, package_versions
+from doctor_rl.records import RecordError
+from doctor_rl.run_folder import dataset_record, read_dataset_record
 
 METRICS = ("loss", "recon_return", "recon_state", "recon_action", "td", "q_mean")
 
@@ -101,17 +102,6 @@ def batch_to_tensors(
         "episode_ends": tensor("episode_ends"),
         "timesteps": tensor("timesteps"),
         "mask": mask,
-    }
-
-
-def dataset_record(dataset: EpisodeDataset, spec: str) -> dict[str, Any]:
-    """What a run folder's ``dataset.json`` says of its training data."""
-    return {
-        "spec": spec,
-        "source": dataset.source,
-        "content_hash": dataset.content_hash(),
-        "return_stats": dataset.return_stats(),
-        "label": dataset.metadata.get("doctor_rl", {}).get("label"),
     }
 
 
@@ -199,15 +189,20 @@ class Trainer:
                     f"{self.run_dir}/config.json differs from this run's config ({differ}); "
                     "resume with the same config (only --steps and the thread count may change)"
                 )
-            recorded = json.loads((self.run_dir / "dataset.json").read_text())["content_hash"]
+            recorded = read_dataset_record(self.run_dir)["content_hash"]
             if dataset_record["content_hash"] != recorded:
                 raise ValueError(
                     f"{self.run_dir} was trained on another dataset (content hash differs)"
                 )
             state = load_checkpoint(existing, self.model, self.target, self.optimizers)
             self.step = int(state["step"])
-            self.sampler.load_state_dict(state["sampler_rng"])
-            self.mask_rng.bit_generator.state = state["mask_rng"]
+            try:
+                self.sampler.load_state_dict(state["sampler_rng"])
+                self.mask_rng.bit_generator.state = state["mask_rng"]
+            except (KeyError, TypeError, ValueError) as exc:
+                raise RecordError(
+                    f"{existing}/state.json: the sampler or mask RNG state is damaged ({exc!r})"
+                ) from None
             self._truncate_metrics(self.step)
         self.config.save(self.run_dir / "config.json")
         write_json(self.run_dir / "normalization.json", self.normalization.to_dict())

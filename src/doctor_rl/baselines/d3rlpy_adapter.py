@@ -37,8 +37,9 @@ from doctor_rl.data.dataset import EpisodeDataset
 from doctor_rl.doctor import Normalization
 from doctor_rl.files import write_json
 from doctor_rl.provenance import code_version, package_versions
+from doctor_rl.records import from_record, read_json_object
+from doctor_rl.run_folder import check_run_task, dataset_record, read_dataset_record
 from doctor_rl.tasks import Task, get_task
-from doctor_rl.train import dataset_record
 
 D3RLPY_METHODS = ("iql", "cql", "td3bc", "bc")
 D3RLPY_VERSION = "2.8.1"
@@ -224,13 +225,14 @@ class D3rlpyAgent:
 
     def __init__(self, run_dir: Path, checkpoint: Path):
         self.run_dir, self.checkpoint = run_dir, checkpoint
-        saved = json.loads((run_dir / "config.json").read_text())
+        path = run_dir / "config.json"
+        saved = read_json_object(path)
         saved.pop("kind", None)
-        self.config = BaselineConfig(**saved)
-        self.normalization = Normalization(
-            **json.loads((run_dir / "normalization.json").read_text())
-        )
-        self.dataset_record: dict[str, Any] = json.loads((run_dir / "dataset.json").read_text())
+        self.config = from_record(BaselineConfig, saved, str(path))
+        task = get_task(self.config.task)
+        self.dataset_record: dict[str, Any] = read_dataset_record(run_dir)
+        check_run_task(run_dir, self.config.task, self.config.dataset, self.dataset_record)
+        self.normalization = Normalization.load(run_dir / "normalization.json", task.obs_dim)
 
     @classmethod
     def load(cls, path: Path) -> D3rlpyAgent:

@@ -41,6 +41,7 @@ from doctor_rl.files import (
     write_text_atomic,
 )
 from doctor_rl.provenance import code_version, package_versions
+from doctor_rl.run_folder import read_dataset_record
 from doctor_rl.tasks import LOCAL_LABEL, TASKS
 
 if TYPE_CHECKING:
@@ -258,7 +259,7 @@ def _train_and_evaluate(cell: Cell, out: Path, progress: bool) -> dict[str, Any]
             }
         )
     eval_wall = time.perf_counter() - eval_started
-    dataset_record = json.loads((run_dir / "dataset.json").read_text())
+    dataset_record = read_dataset_record(run_dir)
     result = {
         "cell": cell.to_dict(),
         "run": str(run_dir),
