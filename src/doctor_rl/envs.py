@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import contextlib
 import io
+import tempfile
+from pathlib import Path
 from typing import Any, SupportsFloat
 
 import gymnasium as gym
@@ -28,6 +30,17 @@ def register_robotics_envs() -> None:
 
 
 _DictObs = dict[str, np.ndarray]
+
+
+def remove_generated_xml(env: gym.Env[Any, Any]) -> None:
+    """Delete the maze model file Gymnasium-Robotics writes into the system temp folder
+    for every maze environment it builds and never removes (one per evaluation episode:
+    535 files in a day here). MuJoCo has read it into the model by then."""
+    generated = getattr(env.unwrapped, "tmp_xml_file_path", None)
+    if isinstance(generated, str):
+        path = Path(generated)
+        if path.suffix == ".xml" and path.parent == Path(tempfile.gettempdir()):
+            path.unlink(missing_ok=True)
 
 
 class MazeEvaluation(gym.Wrapper[np.ndarray, np.ndarray, _DictObs, np.ndarray]):
@@ -75,5 +88,6 @@ def make_env(task: str | Task, render_mode: str | None = None) -> gym.Env[np.nda
     )
     if resolved.family == "maze2d":
         assert resolved.goal_cell is not None
+        remove_generated_xml(env)
         return MazeEvaluation(env, resolved.goal_cell)
     return env

@@ -35,14 +35,14 @@ def write_json(path: Path, payload: dict[str, Any]) -> None:
     write_text_atomic(path, json.dumps(payload, indent=2) + "\n")
 
 
-def _lock_file(path: Path) -> Path:
+def lock_file(path: Path) -> Path:
     return path.with_name(f".{path.name}.lock")
 
 
 def held_elsewhere(path: Path) -> bool:
     """Whether another process holds ``locked(path)`` now. Writes nothing (a dry run
     asks this): no lock file means nobody holds it."""
-    if not _lock_file(path).exists():
+    if not lock_file(path).exists():
         return False
     with locked(path, wait=False) as claimed:  # the file exists: opening it writes nothing
         return not claimed
@@ -55,7 +55,7 @@ def locked(path: Path, wait: bool = True) -> Iterator[bool]:
     ``wait=False`` a lock held elsewhere is not waited for: the block runs without it
     and gets ``False`` (``True`` when it holds the lock). The lock is the kernel's
     (``flock``): it goes with the process, so one killed mid-block leaves none behind."""
-    lock = _lock_file(path)
+    lock = lock_file(path)
     lock.parent.mkdir(parents=True, exist_ok=True)
     with lock.open("a") as handle:
         try:

@@ -120,6 +120,7 @@ def test_build_writes_minari_with_metadata(minari_root: Path) -> None:
 def test_interrupted_write_leaves_nothing(
     minari_root: Path, monkeypatch: pytest.MonkeyPatch, tiny_maze: EpisodeDataset
 ) -> None:
+    import minari.dataset._storages.hdf5_storage  # noqa: F401  (registers the subclass)
     from minari.dataset.minari_storage import MinariStorage
 
     def crash(self: Any, episodes: Any) -> None:
@@ -138,3 +139,54 @@ def test_interrupted_write_leaves_nothing(
 def test_adroit_build_is_refused_clearly(minari_root: Path) -> None:
     with pytest.raises(NotImplementedError, match="human demonstrations"):
         build_dataset("pen-cloned", steps=10)
+
+
+def test_a_killed_write_is_cleaned_at_the_next_one_and_a_replaced_dataset_put_back(
+    minari_root: Path, tiny_maze: EpisodeDataset
+) -> None:
+    """SIGKILL skips every `finally`: the staging folder of a killed build stays until the
+    next build removes it; a --force rebuild killed between its two renames has the old
+    dataset in there, which goes back to its place rather than away."""
+    dataset_id = "doctor-rl/maze2d-umaze-v0"
+    minari_io.write_minari_dataset(tiny_maze, dataset_id, {}, description="x")
+    staging_root = minari_root.parent / f".{minari_root.name}-doctor-rl-staging"
+    killed = staging_root / ("0" * 32)
+    (killed / "doctor-rl").mkdir(parents=True)
+    (killed / "doctor-rl" / "half-written").write_text("x")
+    killed_replace = staging_root / ("1" * 32)
+    killed_replace.mkdir()
+    (minari_root / dataset_id).rename(killed_replace / "replaced")
+    assert not minari_io.is_local(dataset_id)
+
+    minari_io.write_minari_dataset(tiny_maze, "doctor-rl/other-v0", {}, description="x")
+    assert not staging_root.exists()
+    assert minari_io.is_local(dataset_id) and minari_io.is_local("doctor-rl/other-v0")
+
+
+def test_a_staging_write_in_progress_is_left_alone(
+    minari_root: Path, tiny_maze: EpisodeDataset
+) -> None:
+    from doctor_rl.files import locked
+
+    staging_root = minari_root.parent / f".{minari_root.name}-doctor-rl-staging"
+    busy = staging_root / ("2" * 32)
+    busy.mkdir(parents=True)
+    import multiprocessing
+
+    ready, done = multiprocessing.Event(), multiprocessing.Event()
+
+    def hold() -> None:
+        with locked(busy):
+            ready.set()
+            done.wait(30)
+
+    holder = multiprocessing.get_context("fork").Process(target=hold)
+    holder.start()
+    try:
+        assert ready.wait(30)
+        assert minari_io.remove_stale_staging(staging_root, minari_root) == []
+        assert busy.is_dir()
+    finally:
+        done.set()
+        holder.join(30)
+    assert minari_io.remove_stale_staging(staging_root, minari_root) == [busy]

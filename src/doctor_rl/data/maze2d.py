@@ -204,7 +204,7 @@ def build_maze2d(
     """Run D4RL's Maze2D recipe for ``steps`` steps (D4RL's size by default)."""
     import gymnasium as gym
 
-    from doctor_rl.envs import register_robotics_envs
+    from doctor_rl.envs import register_robotics_envs, remove_generated_xml
 
     task = get_task(task_name)
     if task.family != "maze2d":
@@ -216,6 +216,7 @@ def build_maze2d(
         raise ValueError(f"steps must be positive, got {steps}")
     register_robotics_envs()
     env: Any = gym.make(task.env_id, continuing_task=True, reset_target=False).unwrapped
+    remove_generated_xml(env)
     rng = np.random.default_rng(seed)
     grid = MazeGrid(env.maze.maze_map, env.maze.maze_size_scaling)
     controller = WaypointController(grid, rng, recipe.controller)

@@ -9,6 +9,7 @@ call) and renamed into place only when complete.
 from __future__ import annotations
 
 import contextlib
+import json
 import os
 import shutil
 import uuid
@@ -20,6 +21,7 @@ from typing import Any
 import numpy as np
 
 from doctor_rl.data.dataset import EpisodeDataset
+from doctor_rl.files import lock_file, locked
 
 AUTHOR = "doctor-rl"
 AUTHOR_EMAIL = "doctor-rl@users.noreply.invalid"
@@ -69,10 +71,6 @@ def write_minari_dataset(
     ``ref_scores`` (min, max) as Minari's ``ref_min_score`` / ``ref_max_score``, so
     ``minari.get_normalized_score`` works on the result.
     """
-    import gymnasium as gym
-    import minari
-    from minari.data_collector.episode_buffer import EpisodeBuffer
-
     if dataset.final_observations is None:
         raise ValueError("writing a Minari dataset needs each episode's final observation")
     root = datasets_root()
@@ -83,8 +81,83 @@ def write_minari_dataset(
             "pass --force to replace it"
         )
     root.mkdir(parents=True, exist_ok=True)
-    staging = root.parent / f".{root.name}-doctor-rl-staging" / uuid.uuid4().hex
-    staging.mkdir(parents=True)
+    staging_root = root.parent / f".{root.name}-doctor-rl-staging"
+    remove_stale_staging(staging_root, root)
+    staging = staging_root / uuid.uuid4().hex
+    # Held while this write stages (the kernel drops it if the process is killed), so the
+    # next build can tell a killed build's leftovers from a write in progress.
+    try:
+        with locked(staging):
+            staging.mkdir(parents=True)
+            _write_staged(
+                staging,
+                root,
+                final_path,
+                dataset,
+                dataset_id,
+                metadata,
+                description,
+                action_bounds,
+                ref_scores,
+            )
+    finally:
+        lock_file(staging).unlink(missing_ok=True)
+        with contextlib.suppress(OSError):
+            staging_root.rmdir()  # only when no other build is staging there
+    return final_path
+
+
+def remove_stale_staging(staging_root: Path, root: Path) -> list[Path]:
+    """Remove the staging folders of writes that were killed (no process holds their
+    lock); a write in progress in another process is left alone. A ``--force`` rebuild
+    killed between moving the old dataset aside and moving the new one in leaves the old
+    one in its staging folder: it is put back first. Returns the folders removed."""
+    removed: list[Path] = []
+    if not staging_root.is_dir():
+        return removed
+    for folder in sorted(staging_root.iterdir()):
+        if not folder.is_dir():
+            continue
+        with locked(folder, wait=False) as claimed:
+            if claimed:
+                _restore_replaced(folder / "replaced", root)
+                shutil.rmtree(folder, ignore_errors=True)
+                removed.append(folder)
+        if claimed:
+            lock_file(folder).unlink(missing_ok=True)
+    return removed
+
+
+def _restore_replaced(replaced: Path, root: Path) -> None:
+    if not replaced.is_dir():
+        return
+    try:
+        dataset_id = json.loads((replaced / "data" / "metadata.json").read_text())["dataset_id"]
+    except (OSError, ValueError, KeyError, TypeError):
+        return  # not a dataset we can place; removed with its staging folder
+    if not isinstance(dataset_id, str) or ".." in Path(dataset_id).parts:
+        return
+    target = root / dataset_id
+    if not target.exists():
+        target.parent.mkdir(parents=True, exist_ok=True)
+        replaced.rename(target)
+
+
+def _write_staged(
+    staging: Path,
+    root: Path,
+    final_path: Path,
+    dataset: EpisodeDataset,
+    dataset_id: str,
+    metadata: dict[str, Any],
+    description: str,
+    action_bounds: tuple[float, float],
+    ref_scores: tuple[float, float] | None,
+) -> None:
+    import gymnasium as gym
+    import minari
+    from minari.data_collector.episode_buffer import EpisodeBuffer
+
     try:
         buffers = []
         for index, episode in enumerate(dataset.episodes()):
@@ -134,6 +207,3 @@ def write_minari_dataset(
         (staging / dataset_id).rename(final_path)
     finally:
         shutil.rmtree(staging, ignore_errors=True)
-        with contextlib.suppress(OSError):
-            staging.parent.rmdir()  # only when no other build is staging there
-    return final_path
