@@ -118,3 +118,40 @@ def test_double_check_config_refuses_bad_values(field: str, value: object, allow
 
 def test_check_options_lets_good_values_through() -> None:
     cli.check_options({"steps": 1, "seed": 0, "target_return": -3.5, "flag": True, "x": None})
+
+
+@pytest.mark.parametrize(
+    "args",
+    [
+        ["benchmark", "--tasks", "nope", "--methods", "doctor", "--out", "OUT"],
+        ["benchmark", "--tasks", "maze2d-umaze", "--methods", "doctor", "--out", "OUT"],
+        ["experiment", "alignment", "--task", "maze2d-umaze", "--preset", "tiny", "--out", "OUT"],
+        ["experiment", "online", "--task", "maze2d-umaze", "--out", "OUT"],
+        ["experiment", "compute", "--preset", "nope", "--out", "OUT"],
+    ],
+)
+def test_a_command_refused_after_creating_its_output_folder_removes_it(
+    args: list[str], tmp_path: Path, minari_root: Path
+) -> None:
+    """These created --out (and folders inside it) before finding the task, method,
+    dataset or preset bad, and left them behind."""
+    out = tmp_path / "new" / "out"
+    result = CliRunner().invoke(app, [a.replace("OUT", str(out)) for a in args])
+    assert result.exit_code == 2, result.output
+    assert result.output.startswith("error: ")
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_a_refused_command_keeps_trained_work_in_a_folder_it_did_not_create(
+    tmp_path: Path, minari_root: Path
+) -> None:
+    out = tmp_path / "bench"
+    (out / "cells").mkdir(parents=True)
+    (out / "cells" / "maze2d-umaze__doctor__s0.json").write_text("{}")
+    result = CliRunner().invoke(
+        app, ["benchmark", "--tasks", "nope", "--methods", "doctor", "--out", str(out)]
+    )
+    assert result.exit_code == 2
+    assert (out / "cells" / "maze2d-umaze__doctor__s0.json").is_file()
+    assert cli._would_create(str(tmp_path / "a" / "b")) == (tmp_path / "a").absolute()
+    assert cli._would_create(str(out)) is None

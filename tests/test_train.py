@@ -260,3 +260,40 @@ def test_cli_train_refuses_an_unknown_value_design_in_one_line(tmp_path: Path) -
         "error: value_design must be one of causal, paper, iql, got 'typo'"
     ]
     assert not out.exists()
+
+
+def test_a_run_keeps_its_newest_checkpoints_and_no_interrupted_save(
+    tmp_path: Path, tiny_maze: EpisodeDataset
+) -> None:
+    """The tiny preset kept every checkpoint (673 MB for 2000 steps); a killed save left
+    its temporary folder for good."""
+    run = tmp_path / "run"
+    trainer = Trainer(
+        preset("tiny", steps=12, checkpoint_every=2, keep_checkpoints=2),
+        run,
+        dataset=tiny_maze,
+        progress=False,
+    )
+    trainer.train()
+    assert sorted(p.name for p in (run / "checkpoints").glob("step_*")) == [
+        "step_00000010",
+        "step_00000012",
+    ]
+    (run / "checkpoints" / ".step_00000014.tmp").mkdir()  # a save killed mid-write
+    resumed = Trainer(
+        preset("tiny", steps=14, checkpoint_every=2, keep_checkpoints=2),
+        run,
+        dataset=tiny_maze,
+        progress=False,
+    )
+    resumed.train(resume=True)
+    names = sorted(p.name for p in (run / "checkpoints").iterdir())
+    assert names == ["LATEST", "step_00000012", "step_00000014"]
+    everything = tmp_path / "all"
+    Trainer(
+        preset("tiny", steps=6, checkpoint_every=2, keep_checkpoints=0),
+        everything,
+        dataset=tiny_maze,
+        progress=False,
+    ).train()
+    assert len(list((everything / "checkpoints").glob("step_*"))) == 3

@@ -134,6 +134,21 @@ def latest_checkpoint(run_dir: Path) -> Path | None:
     return folder
 
 
+def prune_checkpoints(run_dir: Path, keep: int) -> list[Path]:
+    """Delete all but the newest ``keep`` complete checkpoints (0: keep all) — never the
+    one LATEST names — and the temporary folders of saves that were interrupted (a run
+    folder has one writer: the trainer calls this). Returns what was removed."""
+    folder = run_dir / "checkpoints"
+    removed = sorted(folder.glob(".step_*.tmp"))
+    complete = sorted(p for p in folder.glob("step_*") if (p / "state.json").is_file())
+    latest = latest_checkpoint(run_dir)
+    if keep > 0:
+        removed += [p for p in complete[:-keep] if p != latest]
+    for path in removed:
+        shutil.rmtree(path)
+    return removed
+
+
 def read_tensors(path: Path) -> dict[str, torch.Tensor]:
     """A safetensors file, or a :class:`RecordError` naming it (zero-byte, truncated,
     random or pickled files are all refused by the safetensors header check: nothing in

@@ -4,9 +4,11 @@ from __future__ import annotations
 
 import json
 import math
+import shutil
 import sys
 from collections.abc import Callable
 from functools import wraps
+from pathlib import Path
 from typing import Annotated, Any, TypeVar
 
 import typer
@@ -88,13 +90,42 @@ def check_options(options: dict[str, Any]) -> None:
             raise ValueError(f"{flag} must be at least {least}, got {value}")
 
 
+def _would_create(out: Any) -> Path | None:
+    """The outermost folder (or file) that ``--out`` names and that does not exist yet: what
+    a command refused part-way leaves behind, and so what it removes."""
+    if not isinstance(out, str):
+        return None
+    path = Path(out).absolute()
+    if path.exists():
+        return None
+    while not path.parent.exists():
+        path = path.parent
+    return path
+
+
+def _remove(path: Path) -> None:
+    """Remove what a refused command created, unless it holds trained work (a checkpoint,
+    a benchmark cell): a sweep sharing a new folder with this one may have written it."""
+    if path.is_dir() and (
+        next(path.rglob("LATEST"), None) is not None
+        or next(path.rglob("cells/*.json"), None) is not None
+    ):
+        return
+    if path.is_dir() and not path.is_symlink():
+        shutil.rmtree(path, ignore_errors=True)
+    elif path.exists() or path.is_symlink():
+        path.unlink(missing_ok=True)
+
+
 def _clean_errors(func: F) -> F:
     """Turn the errors a user can cause into one line on stderr and exit status 2."""
 
     @wraps(func)
     def wrapper(*args: Any, **kwargs: Any) -> Any:
+        created = None
         try:
             check_options(kwargs)
+            created = _would_create(kwargs.get("out"))
             return func(*args, **kwargs)
         except DatasetError as exc:
             typer.echo(f"error: {exc}", err=True)
@@ -102,6 +133,8 @@ def _clean_errors(func: F) -> F:
             typer.echo(f"error: {exc}", err=True)
         except KeyError as exc:
             typer.echo(f"error: {exc.args[0] if exc.args else exc}", err=True)
+        if created is not None:
+            _remove(created)
         raise typer.Exit(EXIT_BAD_INPUT)
 
     return wrapper  # type: ignore[return-value]

@@ -115,6 +115,9 @@ class TrainConfig:
     device: str = "cpu"  # torch device; bit-identical resume is only promised on CPU
     seed: int = 0  # seeds the sampler, masks, initialisation and dropout
     checkpoint_every: int = 1000  # steps between checkpoints (and one at the end)
+    # Newest checkpoints a run keeps (older ones are deleted as new ones are saved);
+    # 0 keeps every one (the benchmark does: it evaluates each for its learning curves).
+    keep_checkpoints: int = 3
     log_every: int = 50  # steps between CSV / TensorBoard rows
     tensorboard: bool = False  # also write TensorBoard logs (needs the tensorboard extra)
     model: ModelConfig = field(default_factory=ModelConfig)
@@ -148,6 +151,11 @@ class TrainConfig:
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, int) or value < 1:
                 raise ValueError(f"{name} must be a positive integer, got {value!r}")
+        if isinstance(self.keep_checkpoints, bool) or self.keep_checkpoints < 0:
+            raise ValueError(
+                f"keep_checkpoints must be 0 (keep all) or a positive integer, "
+                f"got {self.keep_checkpoints!r}"
+            )
         if self.threads is not None and self.threads < 1:
             raise ValueError(f"threads must be a positive integer or None, got {self.threads!r}")
         for name in ("lr", "value_lr", "grad_clip", "target_ema"):

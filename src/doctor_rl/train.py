@@ -19,7 +19,12 @@ import numpy as np
 import torch
 
 from doctor_rl.baselines.dt import DecisionTransformer, dt_loss
-from doctor_rl.checkpoint import latest_checkpoint, load_checkpoint, save_checkpoint
+from doctor_rl.checkpoint import (
+    latest_checkpoint,
+    load_checkpoint,
+    prune_checkpoints,
+    save_checkpoint,
+)
 from doctor_rl.config import TrainConfig
 from doctor_rl.data.dataset import EpisodeDataset
 from doctor_rl.data.sampler import WindowSampler
@@ -177,7 +182,13 @@ class Trainer:
         if existing is not None:
             saved = TrainConfig.load(self.run_dir / "config.json")
             # What a resume may change: the budget and how the run is executed / logged.
-            free = {"steps": 0, "threads": None, "tensorboard": False, "log_every": 0}
+            free = {
+                "steps": 0,
+                "threads": None,
+                "tensorboard": False,
+                "log_every": 0,
+                "keep_checkpoints": 0,
+            }
             before, now = {**saved.to_dict(), **free}, {**self.config.to_dict(), **free}
             if before != now:
                 differ = "; ".join(
@@ -219,6 +230,11 @@ class Trainer:
         truncate_csv(self.run_dir / "metrics.csv", "step", step)
 
     def save(self) -> Path:
+        folder = self._save()
+        prune_checkpoints(self.run_dir, self.config.keep_checkpoints)
+        return folder
+
+    def _save(self) -> Path:
         return save_checkpoint(
             self.run_dir,
             self.step,

@@ -42,7 +42,7 @@ from doctor_rl.files import (
 )
 from doctor_rl.provenance import code_version, package_versions
 from doctor_rl.run_folder import read_dataset_record
-from doctor_rl.tasks import LOCAL_LABEL, TASKS
+from doctor_rl.tasks import LOCAL_LABEL, TASKS, get_task
 
 if TYPE_CHECKING:
     from doctor_rl.double_check import DoubleCheckConfig
@@ -100,7 +100,9 @@ def _train_ours(cell: Cell, run_dir: Path, progress: bool) -> tuple[Any, int | N
         task=cell.task,
         method=cell.method,  # type: ignore[arg-type]
         seed=cell.seed,
-        **cell.overrides,
+        # Every checkpoint is evaluated (the learning curves), and evaluated again when
+        # the double-check config changes: a cell keeps them all.
+        **{"keep_checkpoints": 0, **cell.overrides},
     )
     existing = latest_checkpoint(run_dir)
     resumed_from = int(existing.name.split("_")[1]) if existing is not None else None
@@ -180,6 +182,8 @@ def plan_cells(
     for method in methods:
         if method not in BENCHMARK_METHODS:
             raise ValueError(f"unknown method '{method}' ({', '.join(BENCHMARK_METHODS)})")
+    for task in tasks:
+        get_task(task)  # an unknown name is refused before any cell starts
     return [
         Cell(task, method, seed, **cell_fields)
         for seed in seeds
@@ -314,7 +318,11 @@ def check_datasets(cells: Sequence[Cell], out: Path) -> None:
     once, and only when some of its cells are still to run and others are finished.
     A sweep runs it through :func:`check_datasets_on`, where its cells run."""
     from doctor_rl.data.loaders import load as load_dataset
+    from doctor_rl.data.loaders import resolve_source
 
+    for cell in cells:  # the data of every cell still to run is here (cheap: nothing loaded)
+        if not _finished(cell, out):
+            resolve_source(_dataset_spec(cell), cell.task)
     paths = sorted((out / "cells").glob("*.json"))
     finished = _hashes_by_task(paths, [json.loads(p.read_text()) for p in paths])
     checked: set[str] = set()
