@@ -129,7 +129,8 @@ def _clean_errors(func: F) -> F:
             return func(*args, **kwargs)
         except DatasetError as exc:
             typer.echo(f"error: {exc}", err=True)
-        except (FileExistsError, FileNotFoundError, NotImplementedError, ValueError) as exc:
+        except (OSError, NotImplementedError, ValueError) as exc:
+            # OSError: what the file system refuses (a name too long, no permission, no space).
             typer.echo(f"error: {exc}", err=True)
         except KeyError as exc:
             typer.echo(f"error: {exc.args[0] if exc.args else exc}", err=True)
@@ -328,14 +329,35 @@ def data_validate(
     ] = False,
 ) -> None:
     """Check a dataset file or id; exit status 2 and one line naming the problem if it is bad."""
-    from doctor_rl.data.loaders import load
+    from doctor_rl.data.loaders import load, sizes_checked_against
+    from doctor_rl.tasks import TASKS
 
     dataset = load(spec, task, close_open_last_episode=close_last_episode)
     for repair in dataset.metadata.get("repairs", []):
         typer.echo(f"repaired: {repair}", err=True)
+    checked = sizes_checked_against(spec, task)
+    if checked is not None:
+        sizes = f"sizes match {checked.name}'s environment {checked.env_id}"
+    else:
+        fits = [
+            t.name
+            for t in TASKS.values()
+            if (t.obs_dim, t.act_dim) == (dataset.obs_dim, dataset.act_dim)
+        ]
+        sizes = (
+            f"sizes NOT checked (observation {dataset.obs_dim}, action {dataset.act_dim}): "
+            "the file does not say which environment it is for; pass --task NAME. "
+            + (f"Tasks of these sizes: {', '.join(fits)}" if fits else "No known task has them")
+        )
+    built = dataset.metadata.get("doctor_rl", {})
+    content = (
+        "matches the hash recorded at build"
+        if isinstance(built, dict) and built.get("content_hash")
+        else "no hash recorded in the file"
+    )
     typer.echo(
         f"ok: {dataset.source}: {dataset.num_episodes} episodes, {dataset.num_steps} steps, "
-        f"sha256 {dataset.content_hash()}"
+        f"sha256 {dataset.content_hash()} ({content}); {sizes}"
     )
 
 

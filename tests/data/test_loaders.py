@@ -186,7 +186,7 @@ BAD_FILES: dict[str, tuple[Callable[[Path], Path], str | None, int | None, str]]
         lambda p: _write(p, **_good_fields(), next_observations=np.zeros((19, 4), np.float32)),
         "next_observations",
         19,
-        "shape",
+        "declares 19 rows",
     ),
 }
 
