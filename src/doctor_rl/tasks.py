@@ -177,6 +177,19 @@ def _build_registry() -> dict[str, Task]:
                 minari_id=None if minari_kind is None else f"mujoco/{robot}/{minari_kind}-v0",
                 default_build_steps=2_000_000 if kind == "medium-expert" else 1_000_000,
             )
+    # Not a D4RL dataset: every transition of a short behaviour run (weak to good), the
+    # medium-replay recipe at a small scale, built in about a minute. The README's main
+    # job dials returns on it (doctor_rl.data.locomotion, "short-replay").
+    env_id, obs_dim, act_dim, lo, hi = _LOCOMOTION["hopper"]
+    tasks["hopper-short-replay"] = Task(
+        name="hopper-short-replay",
+        family="locomotion",
+        env_id=env_id,
+        max_episode_steps=1000,
+        obs_dim=obs_dim,
+        act_dim=act_dim,
+        d4rl_reference=_d4rl(lo, hi),
+    )
     for tool, (env_id, obs_dim, act_dim, steps, lo, hi) in _ADROIT.items():
         name = f"{tool}-cloned"
         tasks[name] = Task(

@@ -192,3 +192,24 @@ def test_builds_follow_d4rl_definitions(minari_root: Path) -> None:
     assert "stable-baselines3" in json.dumps(meta["package_versions"]).lower()
     with pytest.raises(ValueError, match="--steps does not apply"):
         build_dataset("hopper-medium-replay", steps=100, overwrite=True, **budget)  # type: ignore[arg-type]
+
+
+def test_short_replay_is_every_transition_of_its_own_short_run(minari_root: Path) -> None:
+    """The main job's dataset: the whole replay of a short behaviour run, trained in its
+    own folder (never the full run's), deterministic from the seed."""
+    budget = {"policy_steps": 4096, "checkpoint_every": 2048, "progress": False}
+    built = build_dataset("hopper-short-replay", **budget)  # type: ignore[arg-type]
+    recipe = built.metadata["recipe"]
+    assert recipe["kind"] == "short-replay" and recipe["chunks"] == [0, 1]
+    trainer = behaviour_trainer("hopper", 0, 4096, 2048, progress=False)
+    assert Path(recipe["behaviour"]["folder"]) == trainer.folder
+    assert trainer.folder.name == "hopper-seed0-budget4096-every2048"
+    assert built.dataset.num_steps == 4096
+    learner = trainer.learner_data(1)
+    np.testing.assert_array_equal(
+        built.dataset.actions, np.concatenate([e.actions for e in learner])
+    )
+    again = build_dataset("hopper-short-replay", overwrite=True, **budget)  # type: ignore[arg-type]
+    assert again.dataset.content_hash() == built.dataset.content_hash()
+    with pytest.raises(ValueError, match="--steps does not apply"):
+        build_dataset("hopper-short-replay", steps=100, overwrite=True, **budget)  # type: ignore[arg-type]

@@ -129,7 +129,12 @@ def _build_locomotion(
 
     robot, kind = split_task(task)
     trainer = None
-    if kind != "random":
+    if kind == "short-replay":
+        from doctor_rl.data.locomotion import SHORT_REPLAY_STEPS
+
+        steps_of_run = policy_steps or SHORT_REPLAY_STEPS[robot]
+        trainer = behaviour_trainer(robot, seed, steps_of_run, checkpoint_every, progress)
+    elif kind != "random":
         trainer = behaviour_trainer(robot, seed, policy_steps, checkpoint_every, progress)
     parts: dict[str, EpisodeDataset] = {}
     if kind == "medium-expert":
@@ -160,8 +165,13 @@ def _build_locomotion(
     who = policy if isinstance(policy, str) else f"a {policy['algorithm'].upper()} policy "
     if isinstance(policy, dict):
         who += f"(evaluation return {policy['eval_return_mean']:.0f})"
+    recipe_name = (
+        "the medium-replay recipe at a small scale (a short run's whole replay)"
+        if kind == "short-replay"
+        else f"D4RL's {kind} recipe"
+    )
     description = (
-        f"{LOCAL_LABEL} {task.name}: D4RL's {kind} recipe on {task.env_id} with "
+        f"{LOCAL_LABEL} {task.name}: {recipe_name} on {task.env_id} with "
         f"Stable-Baselines3 behaviour policies; {who}; {dataset.num_steps} steps, seed {seed}. "
         "Built by doctor-rl."
     )

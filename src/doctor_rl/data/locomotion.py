@@ -10,7 +10,10 @@ D4RL's definitions (DATA.md), with the behaviour agent of
   checkpoint's chunk (its size is set by the training, not by ``--steps``);
 - ``expert``: the best saved policy by evaluation return (D4RL: the final one; PPO's
   final policy is not reliably its best);
-- ``medium-expert``: the ``medium`` dataset followed by the ``expert`` one.
+- ``medium-expert``: the ``medium`` dataset followed by the ``expert`` one;
+- ``short-replay`` (not D4RL's): every transition of a short behaviour run of
+  :data:`SHORT_REPLAY_STEPS` env steps (its own behaviour folder), from random to good
+  behaviour — the medium-replay recipe at a small scale, for the README's main job.
 
 Policies act stochastically (actions sampled from the policy, as D4RL's SAC
 policies did and as their evaluation return is measured). Episodes end by the
@@ -36,7 +39,11 @@ from doctor_rl.data.behaviour import (
 from doctor_rl.data.dataset import Episode, EpisodeDataset
 from doctor_rl.tasks import LOCAL_LABEL, Task, get_task
 
-KINDS = ("random", "medium", "medium-replay", "expert", "medium-expert")
+KINDS = ("random", "medium", "medium-replay", "expert", "medium-expert", "short-replay")
+# Env steps of the behaviour run whose whole replay is ``short-replay``: Hopper's PPO
+# reaches an evaluation return of ≈ 1400 by then (4 chunks, ≈ 80 s on 2 cores), so its
+# episodes span ≈ 3 to ≈ 2200.
+SHORT_REPLAY_STEPS = {"hopper": 4 * 40_960}
 COLLECT_STEPS_PER_SECOND = 5000.0  # measured on the 2-core machine (DATA.md)
 COLLECT_ENVS = 16
 # Seed streams of the collections, so that no two datasets share environment seeds.
@@ -176,6 +183,15 @@ def build_locomotion(
             episodes, source=task.name, metadata={"recipe": {**base, "policy": "uniform random"}}
         )
 
+    if kind == "short-replay":
+        if steps is not None:
+            raise ValueError(
+                "short-replay's size is its behaviour run's (all of it): --steps does not "
+                "apply (--policy-steps sets the run's length)"
+            )
+        if trainer is None:
+            raise ValueError("short-replay is built by doctor_rl.data.build (its own run)")
+        return _short_replay(task, trainer, base, say)
     trainer = trainer or BehaviourTrainer(BEHAVIOUR_RECIPES[robot], seed, progress=progress)
     recipe = trainer.recipe
     if not trainer.finished:
@@ -258,6 +274,28 @@ def build_locomotion(
             progress=_desc(task, progress),
         )
     metadata = {"recipe": {**base, "policy": policy.describe()}}
+    return EpisodeDataset.from_episodes(episodes, source=task.name, metadata=metadata)
+
+
+def _short_replay(
+    task: Task, trainer: BehaviourTrainer, base: dict[str, Any], say: Callable[[str], None]
+) -> EpisodeDataset:
+    recipe = trainer.recipe
+    if not trainer.finished:
+        say(
+            f"{task.name}: a short {recipe.algorithm.upper()} run of "
+            f"{recipe.num_chunks * recipe.checkpoint_every} env steps (checkpoints in "
+            f"{trainer.folder}); every transition it collects is the dataset"
+        )
+        trainer.train()
+    last = recipe.num_chunks - 1
+    episodes = trainer.learner_data(last)
+    base["behaviour"] = {
+        "folder": str(trainer.folder),
+        "recipe": recipe.to_json(),
+        "evaluations": trainer.evaluations(),
+    }
+    metadata = {"recipe": {**base, "chunks": list(range(last + 1)), "policy": "the learner"}}
     return EpisodeDataset.from_episodes(episodes, source=task.name, metadata=metadata)
 
 
