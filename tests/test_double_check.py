@@ -286,18 +286,64 @@ def test_cli_train_and_eval(minari_root: Path, tmp_path: Path) -> None:
     assert misused.exit_code == 2 and "only used by mode 'offset'" in misused.output
 
 
-def test_quickstart_writes_table_and_plot(minari_root: Path, tmp_path: Path) -> None:
+def test_quickstart_on_maze2d_writes_table_and_plot(minari_root: Path, tmp_path: Path) -> None:
     from doctor_rl.experiments.quickstart import format_table, run_quickstart
 
     out = tmp_path / "qs"
     summary = run_quickstart(
-        out, dataset_steps=2000, preset_name="tiny", episodes=2, num_candidates=2, progress=False
+        out,
+        task="maze2d-umaze",
+        dataset_steps=2000,
+        preset_name="tiny",
+        episodes=2,
+        num_candidates=2,
+        progress=False,
     )
-    assert [row["target"] for row in summary["rows"]] == ["low", "median", "above max"]
-    assert summary["rows"][2]["target_return"] > summary["dataset_return_min_max_median"][1]
+    names = [row["target"] for row in summary["rows"]]
+    assert names == ["p10", "inside 1", "inside 2", "inside 3", "max", "1.25×max"]
+    targets = [row["target_return"] for row in summary["rows"]]
+    assert targets == sorted(targets) and targets[0] > 0  # rewarded episodes only
+    assert summary["rows"][-1]["target_return"] > summary["dataset_return_min_max_median"][1]
+    assert [row["inside"] for row in summary["rows"]] == [True] * 5 + [False]
     assert (out / "quickstart.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
-    assert "| above max |" in format_table(summary)
+    table = format_table(summary)
+    assert "| 1.25×max |" in table and "rises with the target at every step" in table
     assert json.loads((out / "quickstart.json").read_text())["rows"] == summary["rows"]
+
+
+def test_quickstart_default_stage_builds_hopper_and_dials(
+    minari_root: Path, tmp_path: Path
+) -> None:
+    """The default task builds its dataset when absent (here a tiny one is there first,
+    so the test does not train PPO for a minute) and evaluates six targets in one batch."""
+    pytest.importorskip("stable_baselines3")
+    from doctor_rl.data.build import build_dataset
+    from doctor_rl.experiments.quickstart import DEFAULT_TASK, publish, run_quickstart
+
+    assert DEFAULT_TASK == "hopper-short-replay"
+    build_dataset(DEFAULT_TASK, policy_steps=2048, checkpoint_every=2048, progress=False)
+    out = tmp_path / "qs"
+    summary = run_quickstart(out, preset_name="tiny", episodes=2, num_candidates=2, progress=False)
+    assert summary["task"] == DEFAULT_TASK and len(summary["rows"]) == 6
+    assert {"rises_at_every_step", "mean_abs_error_share_of_range"} <= set(summary["dial"])
+    assert len(list(out.glob("eval_*.json"))) == 6
+    copied = publish(out, tmp_path / "results")
+    assert [p.name for p in copied] == ["quickstart.md", "quickstart.json", "quickstart.png"]
+
+
+def test_dial_summary_measures_the_bar() -> None:
+    from doctor_rl.experiments.quickstart import dial_summary
+
+    rows = [
+        {"inside": True, "target_return": t, "achieved_return": a}
+        for t, a in ((10, 20), (50, 40), (90, 100))
+    ] + [{"inside": False, "target_return": 200, "achieved_return": 0}]
+    dial = dial_summary(rows, 0.0, 100.0)
+    assert dial["rises_at_every_step"] is True
+    assert dial["mean_abs_error"] == pytest.approx(10.0)
+    assert dial["mean_abs_error_share_of_range"] == pytest.approx(0.1)
+    rows[1]["achieved_return"] = 10
+    assert dial_summary(rows, 0.0, 100.0)["rises_at_every_step"] is False
 
 
 @pytest.mark.parametrize("mode", ["alignment", "boltzmann", "random"])

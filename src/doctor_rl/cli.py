@@ -528,29 +528,49 @@ def eval_command(
 @_clean_errors
 def quickstart(
     out: Annotated[str, typer.Option(help="Output folder.")] = "runs/quickstart",
-    dataset_steps: Annotated[int, typer.Option(help="Size of the Maze2D umaze dataset.")] = 100_000,
-    preset_name: Annotated[str, typer.Option("--preset")] = "cpu",
+    task: Annotated[
+        str, typer.Option(help="hopper-short-replay (the skill dial) or maze2d-umaze.")
+    ] = "hopper-short-replay",
+    preset_name: Annotated[
+        str, typer.Option("--preset", help="cpu: the stage's measured budget; tiny: a smoke run.")
+    ] = "cpu",
     seed: Annotated[int, typer.Option()] = 0,
-    episodes: Annotated[int, typer.Option()] = 10,
-    num_candidates: Annotated[int, typer.Option()] = 64,
+    episodes: Annotated[
+        int | None, typer.Option(help="Episodes per target (default: the stage's).")
+    ] = None,
+    num_candidates: Annotated[
+        int | None, typer.Option(help="N of the double check (default: the stage's).")
+    ] = None,
+    dataset_steps: Annotated[
+        int | None, typer.Option(help="maze2d-umaze only: size of its dataset (100k).")
+    ] = None,
+    publish: Annotated[
+        str | None,
+        typer.Option(help="Also copy quickstart.md/.json/.png here (e.g. docs/results)."),
+    ] = None,
     quiet: Annotated[bool, typer.Option("--quiet")] = False,
 ) -> None:
-    """Build a small Maze2D umaze dataset, train, evaluate at three targets, print and plot."""
+    """The skill dial: build a dataset of weak to good behaviour, train Doctor, ask for
+    returns across the data's range and above it; print the table, write plot and JSON."""
     from pathlib import Path
 
-    from doctor_rl.experiments.quickstart import format_table, run_quickstart
+    from doctor_rl.experiments import quickstart as job
 
-    summary = run_quickstart(
+    summary = job.run_quickstart(
         Path(out),
-        dataset_steps=dataset_steps,
+        task=task,
         preset_name=preset_name,
         seed=seed,
         episodes=episodes,
         num_candidates=num_candidates,
+        dataset_steps=dataset_steps,
         progress=not quiet,
     )
-    typer.echo(format_table(summary))
+    typer.echo(job.format_table(summary))
     typer.echo(f"wrote {Path(out) / 'quickstart.png'} and {Path(out) / 'quickstart.json'}")
+    if publish is not None:
+        for path in job.publish(Path(out), Path(publish)):
+            typer.echo(f"published {path}")
 
 
 def _floats(text: str | None) -> list[float] | None:

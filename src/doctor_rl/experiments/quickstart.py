@@ -1,16 +1,29 @@
-"""The README's main job: a small Maze2D umaze dataset, the ``cpu`` preset, and an
-evaluation at three target returns: low (25th percentile) and the median of the
-returns of the episodes that reach the goal (most Maze2D episodes never pass it and
-return 0), and 1.5 × the dataset's max.
+"""The README's main job: the skill dial. Build a dataset that spans weak to good
+behaviour, train Doctor on it at a small CPU budget, and ask for returns across the
+data's range and above it: the table (target → achieved, normalised score), a plot of
+achieved vs target with the ideal diagonal, and a JSON.
 
-Everything lands in the output folder: the run (checkpoints, metrics), one
-evaluation JSON per target, ``quickstart.json``, ``quickstart.md`` (the printed
-table) and ``quickstart.png`` (target vs achieved). Re-running resumes or reuses.
+The default stage is ``hopper-short-replay`` (every transition of a short PPO run on
+Hopper, returns ≈ 3 … 2200: doctor_rl.data.locomotion), chosen by measurement over
+Maze2D umaze, whose sparse reward sends every positive target straight to the goal
+(docs/results/quickstart.md says what was tried). ``--task maze2d-umaze`` still runs
+the old stage.
+
+Targets: five evenly spaced from the 10th percentile of the data's episode returns
+(of the rewarded episodes, for Maze2D, where most return 0) to its max, and one at
+1.25 × the max. Everything lands in the output folder: the run, one evaluation JSON per
+target, ``quickstart.json``, ``quickstart.md`` (the printed table) and
+``quickstart.png``; ``publish`` copies the last three to a results folder.
+Re-running resumes or reuses the run.
 """
 
 from __future__ import annotations
 
+import dataclasses
+import itertools
+import shutil
 import time
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -19,81 +32,152 @@ import numpy as np
 from doctor_rl.checkpoint import latest_checkpoint
 from doctor_rl.config import preset
 from doctor_rl.double_check import DoubleCheckConfig
-from doctor_rl.files import write_json
+from doctor_rl.files import write_json, write_text_atomic
 from doctor_rl.provenance import code_version
 
-TASK = "maze2d-umaze"
+
+@dataclass(frozen=True)
+class Stage:
+    """One task the main job can run, with the budget chosen for it by measurement."""
+
+    task: str
+    overrides: dict[str, Any] = field(default_factory=dict)  # on the ``cpu`` preset
+    episodes: int = 5
+    num_candidates: int = 16
+    dataset_steps: int | None = None  # Maze2D: the size of its own small dataset
 
 
-def _dataset(steps: int, seed: int, progress: bool) -> Any:
+STAGES: dict[str, Stage] = {
+    # Measured (docs/results/quickstart.md): the budget that dials on 2 cores in minutes.
+    "hopper-short-replay": Stage(
+        "hopper-short-replay",
+        overrides={"steps": 2000, "warmup_steps": 200, "checkpoint_every": 1000},
+    ),
+    # The 0.1 main job (5000 steps of the cpu preset, ≈ 20 min here).
+    "maze2d-umaze": Stage("maze2d-umaze", episodes=10, num_candidates=64, dataset_steps=100_000),
+}
+DEFAULT_TASK = "hopper-short-replay"
+INSIDE_TARGETS = 5
+ABOVE_MAX = 1.25  # the target above the data: this × the data's max return
+
+
+def _dataset(stage: Stage, seed: int, progress: bool) -> Any:
     from doctor_rl.data import minari_io
     from doctor_rl.data.build import build_dataset
     from doctor_rl.data.loaders import load_minari
+    from doctor_rl.tasks import get_task
 
-    dataset_id = f"doctor-rl/{TASK}-quickstart-{steps // 1000}k-s{seed}-v0"
+    task = get_task(stage.task)
+    if stage.dataset_steps is not None:
+        dataset_id = f"doctor-rl/{task.name}-quickstart-{stage.dataset_steps // 1000}k-s{seed}-v0"
+    else:
+        dataset_id = task.local_dataset_id if seed == 0 else f"doctor-rl/{task.name}-s{seed}-v0"
     if not minari_io.is_local(dataset_id):
-        build_dataset(TASK, steps=steps, seed=seed, progress=progress, dataset_id=dataset_id)
+        build_dataset(
+            task.name,
+            steps=stage.dataset_steps,
+            seed=seed,
+            progress=progress,
+            dataset_id=dataset_id,
+            log=print if progress else None,
+        )
     # Read back what was written, so the run records the dataset's source and metadata.
-    return load_minari(dataset_id, task=TASK)
+    return load_minari(dataset_id, task=task.name)
+
+
+def dial_targets(returns: np.ndarray) -> list[tuple[str, float]]:
+    """(name, target return): ``INSIDE_TARGETS`` from the 10th percentile of the
+    episode returns (of the rewarded ones when most are 0) to the max, then one above."""
+    rewarded = returns[returns > 0] if (returns > 0).mean() < 0.5 else returns
+    low, high = float(np.percentile(rewarded, 10)), float(returns.max())
+    inside = np.linspace(low, high, INSIDE_TARGETS)
+    names = ["p10"] + [f"inside {i}" for i in range(1, INSIDE_TARGETS - 1)] + ["max"]
+    return [*zip(names, inside.tolist(), strict=True), (f"{ABOVE_MAX:g}×max", ABOVE_MAX * high)]
+
+
+def dial_summary(rows: list[dict[str, Any]], data_min: float, data_max: float) -> dict[str, Any]:
+    """How well the dial holds inside the data's range: does the achieved return rise with
+    the target at every step, and the mean |achieved − target| as a share of the range."""
+    inside = [r for r in rows if r["inside"]]
+    achieved = [r["achieved_return"] for r in inside]
+    errors = [abs(r["achieved_return"] - r["target_return"]) for r in inside]
+    span = max(data_max - data_min, 1e-9)
+    return {
+        "rises_at_every_step": all(b > a for a, b in itertools.pairwise(achieved)),
+        "mean_abs_error": float(np.mean(errors)),
+        "mean_abs_error_share_of_range": float(np.mean(errors) / span),
+        "data_return_range": [data_min, data_max],
+    }
 
 
 def run_quickstart(
     out: Path,
-    dataset_steps: int = 100_000,
+    task: str = DEFAULT_TASK,
     preset_name: str = "cpu",
     seed: int = 0,
-    episodes: int = 10,
-    num_candidates: int = 64,
+    episodes: int | None = None,
+    num_candidates: int | None = None,
+    dataset_steps: int | None = None,
     progress: bool = True,
     **overrides: Any,
 ) -> dict[str, Any]:
     from doctor_rl.agent import load
-    from doctor_rl.evaluate import evaluate
+    from doctor_rl.evaluate import evaluate_targets
     from doctor_rl.train import Trainer
 
+    if task not in STAGES:
+        raise ValueError(f"--task must be one of {', '.join(STAGES)}, got {task!r}")
+    stage = STAGES[task]
+    if dataset_steps is not None:
+        if stage.dataset_steps is None:
+            raise ValueError(f"--dataset-steps applies to maze2d-umaze only, not {task}")
+        stage = dataclasses.replace(stage, dataset_steps=dataset_steps)
+    episodes = episodes or stage.episodes
+    num_candidates = num_candidates or stage.num_candidates
     started = time.perf_counter()
-    dataset = _dataset(dataset_steps, seed, progress)
-    config = preset(preset_name, task=TASK, seed=seed, **overrides)
+    dataset = _dataset(stage, seed, progress)
+    data_s = time.perf_counter() - started
+    chosen = {**stage.overrides, **overrides} if preset_name == "cpu" else dict(overrides)
+    config = preset(preset_name, task=task, seed=seed, **chosen)
     run_dir = out / "run"
     existing = latest_checkpoint(run_dir)
     if existing is None or int(existing.name.split("_")[1]) < config.steps:
         Trainer(config, run_dir, dataset=dataset, progress=progress).train(
             resume=existing is not None
         )
-    train_s = time.perf_counter() - started
+    train_s = time.perf_counter() - started - data_s
     agent = load(run_dir)
     norm = agent.normalization
-    # Most Maze2D episodes never pass the evaluation goal (return 0): take the low and
-    # median targets over the episodes that do, so that neither target is 0.
     returns = dataset.episode_returns(config.discount)
-    rewarded = returns[returns > 0] if (returns > 0).any() else returns
-    targets = {
-        "low": float(np.percentile(rewarded, 25)),
-        "median": float(np.median(rewarded)),
-        "above max": 1.5 * norm.dataset_return_max,
-    }
+    targets = dial_targets(returns)
     check = DoubleCheckConfig(num_candidates=num_candidates)
+    results = evaluate_targets(
+        agent,
+        [t for _, t in targets],
+        episodes=episodes,
+        seed=seed,
+        double_check=check,
+        progress=progress,
+    )
+    eval_s = time.perf_counter() - started - data_s - train_s
     rows = []
-    for name, target in targets.items():
-        result = evaluate(
-            agent, target, episodes=episodes, seed=seed, double_check=check, progress=progress
-        )
-        result.save(out / f"eval_{name.replace(' ', '_')}.json")
+    for (name, target), result in zip(targets, results, strict=True):
+        result.save(out / f"eval_{name.replace(' ', '_').replace('×', 'x')}.json")
         rows.append(
             {
                 "target": name,
                 "target_return": round(target, 3),
-                "achieved_discounted": round(float(result.discounted_returns.mean()), 3),
-                "achieved_discounted_std": round(float(result.discounted_returns.std()), 3),
-                "achieved_return": round(result.mean, 3),
-                "achieved_return_std": round(result.std, 3),
+                "inside": target <= norm.dataset_return_max,
+                "achieved_return": round(float(result.discounted_returns.mean()), 3),
+                "achieved_return_std": round(float(result.discounted_returns.std()), 3),
+                "episode_length": round(float(result.lengths.mean()), 1),
                 "normalized_score": round(float(result.normalized.mean()), 2),
                 "normalized_score_std": round(float(result.normalized.std()), 2),
             }
         )
     wall = time.perf_counter() - started
     summary = {
-        "task": TASK,
+        "task": task,
         "label": agent.dataset_record.get("label"),
         "dataset": {k: agent.dataset_record.get(k) for k in ("source", "content_hash")},
         "dataset_return_min_max_median": [
@@ -107,39 +191,61 @@ def run_quickstart(
         "episodes": episodes,
         "seed": seed,
         "rows": rows,
+        "dial": dial_summary(rows, norm.dataset_return_min, norm.dataset_return_max),
+        "data_wall_s": round(data_s, 1),
         "train_wall_s": round(train_s, 1),
+        "eval_wall_s": round(eval_s, 1),
         "wall_s": round(wall, 1),
         "code_version": code_version(),
         "reference": agent.task.reference().source,
     }
     write_json(out / "quickstart.json", summary)
-    table = format_table(summary)
-    (out / "quickstart.md").write_text(table + "\n")
+    write_text_atomic(out / "quickstart.md", format_table(summary) + "\n")
     plot_quickstart(summary, out / "quickstart.png")
     return summary
 
 
+def publish(out: Path, results: Path) -> list[Path]:
+    """Copy the main job's table, JSON and plot to ``results`` (docs/results/)."""
+    results.mkdir(parents=True, exist_ok=True)
+    copied = []
+    for name in ("quickstart.md", "quickstart.json", "quickstart.png"):
+        shutil.copyfile(out / name, results / name)
+        copied.append(results / name)
+    return copied
+
+
 def format_table(summary: dict[str, Any]) -> str:
     gamma = summary["config"]["discount"]
+    low, high = summary["dial"]["data_return_range"]
     lines = [
-        f"{summary['task']} ({summary['label']}), preset {summary['preset']}, "
-        f"seed {summary['seed']}, {summary['episodes']} episodes, "
+        f"{summary['task']} ({summary['label']}), Doctor, preset {summary['preset']} "
+        f"({summary['config']['steps']} steps), seed {summary['seed']}, "
+        f"{summary['episodes']} episodes per target, "
         f"N={summary['double_check']['num_candidates']}, "
-        f"dataset {summary['dataset']['content_hash'][:12]}",
+        f"dataset {summary['dataset']['content_hash'][:12]} (returns {low:.0f} … {high:.0f})",
         "",
-        f"| target | target return (γ={gamma}) | achieved (γ={gamma}) | achieved return "
+        f"| target | target return (γ={gamma:g}) | achieved return | episode length "
         "| normalised score |",
         "|---|---|---|---|---|",
     ]
     for row in summary["rows"]:
         lines.append(
-            f"| {row['target']} | {row['target_return']:.2f} | "
-            f"{row['achieved_discounted']:.2f} ± {row['achieved_discounted_std']:.2f} | "
+            f"| {row['target']} | {row['target_return']:.1f} | "
             f"{row['achieved_return']:.1f} ± {row['achieved_return_std']:.1f} | "
+            f"{row['episode_length']:.0f} | "
             f"{row['normalized_score']:.1f} ± {row['normalized_score_std']:.1f} |"
         )
-    lines.append("")
-    lines.append(f"wall time {summary['wall_s']} s (training {summary['train_wall_s']} s)")
+    dial = summary["dial"]
+    lines += [
+        "",
+        f"inside the data's range: achieved rises with the target at every step: "
+        f"{'yes' if dial['rises_at_every_step'] else 'no'}; mean |achieved − target| "
+        f"{dial['mean_abs_error']:.1f} = {100 * dial['mean_abs_error_share_of_range']:.1f}% "
+        "of the data's return range",
+        f"wall time {summary['wall_s']} s (data {summary['data_wall_s']} s, training "
+        f"{summary['train_wall_s']} s, evaluation {summary['eval_wall_s']} s)",
+    ]
     return "\n".join(lines)
 
 
@@ -151,27 +257,24 @@ def plot_quickstart(summary: dict[str, Any], path: Path) -> None:
 
     rows = summary["rows"]
     targets = [r["target_return"] for r in rows]
-    achieved = [r["achieved_discounted"] for r in rows]
-    errors = [r["achieved_discounted_std"] for r in rows]
+    achieved = [r["achieved_return"] for r in rows]
+    errors = [r["achieved_return_std"] for r in rows]
     fig, ax = plt.subplots(figsize=(5.5, 4.5))
-    top = max(max(targets), max(a + e for a, e in zip(achieved, errors, strict=True))) * 1.1
-    ax.plot([0, top], [0, top], "k--", lw=1, label="ideal")
+    top = max(max(targets), max(a + e for a, e in zip(achieved, errors, strict=True))) * 1.08
+    ax.plot([0, top], [0, top], "k--", lw=1, label="ideal (achieved = target)")
     ax.errorbar(targets, achieved, yerr=errors, fmt="o-", capsize=4, label="Doctor")
     ax.axvline(
-        summary["dataset_return_min_max_median"][1], color="grey", lw=1, ls=":", label="dataset max"
+        summary["dataset_return_min_max_median"][1], color="grey", lw=1, ls=":", label="data's max"
     )
-    for r in rows:
-        ax.annotate(
-            r["target"],
-            (r["target_return"], r["achieved_discounted"]),
-            textcoords="offset points",
-            xytext=(5, -12),
-            fontsize=8,
-        )
     gamma = summary["config"]["discount"]
-    ax.set_xlabel(f"target return (discounted, γ={gamma})")
-    ax.set_ylabel(f"achieved return (discounted, γ={gamma})")
-    ax.set_title(f"{summary['task']} — {summary['preset']} preset", fontsize=10)
+    ax.set_xlabel(f"target return (γ={gamma:g})")
+    ax.set_ylabel("achieved return (mean ± std over episodes)")
+    ax.set_title(
+        f"{summary['task']}: ask for a return, get it — {summary['config']['steps']} steps",
+        fontsize=10,
+    )
+    ax.set_xlim(0, top)
+    ax.set_ylim(0, top)
     ax.legend(fontsize=8)
     fig.text(
         0.01,
