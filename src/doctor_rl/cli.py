@@ -191,6 +191,8 @@ def data_build(
     size = (
         "the learner's data up to the medium policy"
         if resolved.name.endswith("medium-replay")
+        else "every transition of a short behaviour run"
+        if resolved.name.endswith("short-replay")
         else f"{total} steps"
     )
     typer.echo(f"building {resolved.local_dataset_id}: {size}, seed {seed}", err=True)

@@ -119,8 +119,11 @@ def run_quickstart(
     num_candidates: int | None = None,
     dataset_steps: int | None = None,
     progress: bool = True,
+    method: str = "doctor",
     **overrides: Any,
 ) -> dict[str, Any]:
+    """``method``: doctor (the main job); mtm or dt to compare stages and budgets
+    (benchmarks/quickstart_stage.py). ``overrides``: config fields over the stage's."""
     from doctor_rl.agent import load
     from doctor_rl.evaluate import evaluate_targets
     from doctor_rl.train import Trainer
@@ -138,7 +141,7 @@ def run_quickstart(
     dataset = _dataset(stage, seed, progress)
     data_s = time.perf_counter() - started
     chosen = {**stage.overrides, **overrides} if preset_name == "cpu" else dict(overrides)
-    config = preset(preset_name, task=task, seed=seed, **chosen)
+    config = preset(preset_name, task=task, seed=seed, method=method, **chosen)  # type: ignore[arg-type]
     run_dir = out / "run"
     existing = latest_checkpoint(run_dir)
     if existing is None or int(existing.name.split("_")[1]) < config.steps:
@@ -186,6 +189,7 @@ def run_quickstart(
             norm.dataset_return_median,
         ],
         "preset": preset_name,
+        "method": method,
         "config": config.to_dict(),
         "double_check": check.to_dict(),
         "episodes": episodes,
@@ -219,7 +223,8 @@ def format_table(summary: dict[str, Any]) -> str:
     gamma = summary["config"]["discount"]
     low, high = summary["dial"]["data_return_range"]
     lines = [
-        f"{summary['task']} ({summary['label']}), Doctor, preset {summary['preset']} "
+        f"{summary['task']} ({summary['label']}), {summary.get('method', 'doctor')}, "
+        f"preset {summary['preset']} "
         f"({summary['config']['steps']} steps), seed {summary['seed']}, "
         f"{summary['episodes']} episodes per target, "
         f"N={summary['double_check']['num_candidates']}, "
@@ -262,7 +267,7 @@ def plot_quickstart(summary: dict[str, Any], path: Path) -> None:
     fig, ax = plt.subplots(figsize=(5.5, 4.5))
     top = max(max(targets), max(a + e for a, e in zip(achieved, errors, strict=True))) * 1.08
     ax.plot([0, top], [0, top], "k--", lw=1, label="ideal (achieved = target)")
-    ax.errorbar(targets, achieved, yerr=errors, fmt="o-", capsize=4, label="Doctor")
+    ax.errorbar(targets, achieved, yerr=errors, fmt="o-", capsize=4, label=summary["method"])
     ax.axvline(
         summary["dataset_return_min_max_median"][1], color="grey", lw=1, ls=":", label="data's max"
     )
