@@ -300,14 +300,16 @@ def test_quickstart_on_maze2d_writes_table_and_plot(minari_root: Path, tmp_path:
         progress=False,
     )
     names = [row["target"] for row in summary["rows"]]
-    assert names == ["p10", "inside 1", "inside 2", "inside 3", "max", "1.25×max"]
+    assert names == ["p10", "p30", "p50", "p70", "p90", "max", "1.25×max"]
     targets = [row["target_return"] for row in summary["rows"]]
     assert targets == sorted(targets) and targets[0] > 0  # rewarded episodes only
+    assert summary["rows"][5]["target_return"] == summary["dataset_return_min_max_median"][1]
     assert summary["rows"][-1]["target_return"] > summary["dataset_return_min_max_median"][1]
-    assert [row["inside"] for row in summary["rows"]] == [True] * 5 + [False]
+    assert [row["graded"] for row in summary["rows"]] == [True] * 5 + [False] * 2
     assert (out / "quickstart.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     table = format_table(summary)
     assert "| 1.25×max |" in table and "rises with the target at every step" in table
+    assert "at the data's deciles (p10, p30, p50, p70, p90)" in table
     assert json.loads((out / "quickstart.json").read_text())["rows"] == summary["rows"]
 
 
@@ -324,9 +326,9 @@ def test_quickstart_default_stage_builds_hopper_and_dials(
     build_dataset(DEFAULT_TASK, policy_steps=2048, checkpoint_every=2048, progress=False)
     out = tmp_path / "qs"
     summary = run_quickstart(out, preset_name="tiny", episodes=2, num_candidates=2, progress=False)
-    assert summary["task"] == DEFAULT_TASK and len(summary["rows"]) == 6
+    assert summary["task"] == DEFAULT_TASK and len(summary["rows"]) == 7
     assert {"rises_at_every_step", "mean_abs_error_share_of_range"} <= set(summary["dial"])
-    assert len(list(out.glob("eval_*.json"))) == 6
+    assert len(list(out.glob("eval_*.json"))) == 7
     copied = publish(out, tmp_path / "results")
     assert [p.name for p in copied] == ["quickstart.md", "quickstart.json", "quickstart.png"]
 
@@ -335,9 +337,9 @@ def test_dial_summary_measures_the_bar() -> None:
     from doctor_rl.experiments.quickstart import dial_summary
 
     rows = [
-        {"inside": True, "target_return": t, "achieved_return": a}
+        {"target": f"p{t}", "graded": True, "target_return": t, "achieved_return": a}
         for t, a in ((10, 20), (50, 40), (90, 100))
-    ] + [{"inside": False, "target_return": 200, "achieved_return": 0}]
+    ] + [{"target": "max", "graded": False, "target_return": 200, "achieved_return": 0}]
     dial = dial_summary(rows, 0.0, 100.0)
     assert dial["rises_at_every_step"] is True
     assert dial["mean_abs_error"] == pytest.approx(10.0)

@@ -9,11 +9,12 @@ Maze2D umaze, whose sparse reward sends every positive target straight to the go
 (docs/results/quickstart.md says what was tried). ``--task maze2d-umaze`` still runs
 the old stage.
 
-Targets: five evenly spaced from the 10th percentile of the data's episode returns
-(of the rewarded episodes, for Maze2D, where most return 0) to its max, and one at
-1.25 × the max. Everything lands in the output folder: the run, one evaluation JSON per
-target, ``quickstart.json``, ``quickstart.md`` (the printed table) and
-``quickstart.png``; ``publish`` copies the last three to a results folder.
+Targets: the data's deciles p10, p30, p50, p70, p90 of the episode returns (of the
+rewarded episodes, for Maze2D, where most return 0) — graded by the bar — then the
+data's max and 1.25 × the max, reported whatever they show. Everything lands in the
+output folder: the run, one evaluation JSON per target, ``quickstart.json``,
+``quickstart.md`` (the printed table) and ``quickstart.png``; ``publish`` copies the last
+three to a results folder.
 Re-running resumes or reuses the run.
 """
 
@@ -51,13 +52,13 @@ STAGES: dict[str, Stage] = {
     # Measured (docs/results/quickstart.md): the budget that dials on 2 cores in minutes.
     "hopper-short-replay": Stage(
         "hopper-short-replay",
-        overrides={"steps": 2000, "warmup_steps": 200, "checkpoint_every": 1000},
+        overrides={"steps": 4000, "warmup_steps": 400, "checkpoint_every": 1000},
     ),
     # The 0.1 main job (5000 steps of the cpu preset, ≈ 20 min here).
     "maze2d-umaze": Stage("maze2d-umaze", episodes=10, num_candidates=64, dataset_steps=100_000),
 }
 DEFAULT_TASK = "hopper-short-replay"
-INSIDE_TARGETS = 5
+GRADED_PERCENTILES = (10, 30, 50, 70, 90)  # the targets the bar grades (deciles of the data)
 ABOVE_MAX = 1.25  # the target above the data: this × the data's max return
 
 
@@ -85,28 +86,31 @@ def _dataset(stage: Stage, seed: int, progress: bool) -> Any:
     return load_minari(dataset_id, task=task.name)
 
 
-def dial_targets(returns: np.ndarray) -> list[tuple[str, float]]:
-    """(name, target return): ``INSIDE_TARGETS`` from the 10th percentile of the
-    episode returns (of the rewarded ones when most are 0) to the max, then one above."""
+def dial_targets(returns: np.ndarray) -> list[tuple[str, float, bool]]:
+    """(name, target return, graded by the bar): the deciles ``GRADED_PERCENTILES`` of
+    the episode returns (of the rewarded episodes when most return 0, as on Maze2D) —
+    where the data has episodes to imitate — then the data's max (one episode, far above
+    the 90th percentile on a learner's replay) and ``ABOVE_MAX`` × the max."""
     rewarded = returns[returns > 0] if (returns > 0).mean() < 0.5 else returns
-    low, high = float(np.percentile(rewarded, 10)), float(returns.max())
-    inside = np.linspace(low, high, INSIDE_TARGETS)
-    names = ["p10"] + [f"inside {i}" for i in range(1, INSIDE_TARGETS - 1)] + ["max"]
-    return [*zip(names, inside.tolist(), strict=True), (f"{ABOVE_MAX:g}×max", ABOVE_MAX * high)]
+    graded = [(f"p{q}", float(np.percentile(rewarded, q)), True) for q in GRADED_PERCENTILES]
+    high = float(returns.max())
+    return [*graded, ("max", high, False), (f"{ABOVE_MAX:g}×max", ABOVE_MAX * high, False)]
 
 
 def dial_summary(rows: list[dict[str, Any]], data_min: float, data_max: float) -> dict[str, Any]:
-    """How well the dial holds inside the data's range: does the achieved return rise with
-    the target at every step, and the mean |achieved − target| as a share of the range."""
-    inside = [r for r in rows if r["inside"]]
-    achieved = [r["achieved_return"] for r in inside]
-    errors = [abs(r["achieved_return"] - r["target_return"]) for r in inside]
+    """How well the dial holds at the graded targets (the data's deciles): does the
+    achieved return rise with the target at every step, and the mean |achieved − target|
+    as a share of the data's return range (the bar: rises everywhere, ≤ 15 %)."""
+    graded = [r for r in rows if r["graded"]]
+    achieved = [r["achieved_return"] for r in graded]
+    errors = [abs(r["achieved_return"] - r["target_return"]) for r in graded]
     span = max(data_max - data_min, 1e-9)
     return {
         "rises_at_every_step": all(b > a for a, b in itertools.pairwise(achieved)),
         "mean_abs_error": float(np.mean(errors)),
         "mean_abs_error_share_of_range": float(np.mean(errors) / span),
         "data_return_range": [data_min, data_max],
+        "graded_targets": [r["target"] for r in graded],
     }
 
 
@@ -156,7 +160,7 @@ def run_quickstart(
     check = DoubleCheckConfig(num_candidates=num_candidates)
     results = evaluate_targets(
         agent,
-        [t for _, t in targets],
+        [t for _, t, _ in targets],
         episodes=episodes,
         seed=seed,
         double_check=check,
@@ -164,13 +168,13 @@ def run_quickstart(
     )
     eval_s = time.perf_counter() - started - data_s - train_s
     rows = []
-    for (name, target), result in zip(targets, results, strict=True):
+    for (name, target, graded), result in zip(targets, results, strict=True):
         result.save(out / f"eval_{name.replace(' ', '_').replace('×', 'x')}.json")
         rows.append(
             {
                 "target": name,
                 "target_return": round(target, 3),
-                "inside": target <= norm.dataset_return_max,
+                "graded": graded,
                 "achieved_return": round(float(result.discounted_returns.mean()), 3),
                 "achieved_return_std": round(float(result.discounted_returns.std()), 3),
                 "episode_length": round(float(result.lengths.mean()), 1),
@@ -244,7 +248,8 @@ def format_table(summary: dict[str, Any]) -> str:
     dial = summary["dial"]
     lines += [
         "",
-        f"inside the data's range: achieved rises with the target at every step: "
+        f"at the data's deciles ({', '.join(dial['graded_targets'])}): achieved rises with "
+        "the target at every step: "
         f"{'yes' if dial['rises_at_every_step'] else 'no'}; mean |achieved − target| "
         f"{dial['mean_abs_error']:.1f} = {100 * dial['mean_abs_error_share_of_range']:.1f}% "
         "of the data's return range",
