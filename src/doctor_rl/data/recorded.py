@@ -67,6 +67,15 @@ RECORDED_BUILDS: tuple[RecordedBuild, ...] = (
         _HOPPER,
     ),
     RecordedBuild(
+        "hopper-short-replay",
+        0,
+        163_840,
+        "376b361a7aed74162b97cf6dc698ab1ecef4b8defd627d23ac3f56d9dea83e0b",
+        # the main job's dataset; built 2026-12-18 with the pinned versions, and equal to
+        # the first four chunks of the full hopper run's replay (same PPO, same seed)
+        "docs/results/build_hashes_check_short_replay.json",
+    ),
+    RecordedBuild(
         "hopper-medium",
         0,
         1_000_000,
