@@ -30,6 +30,8 @@ import time
 from pathlib import Path
 from typing import Any
 
+from doctor_rl.data.behaviour import BEHAVIOUR_RECIPES
+from doctor_rl.data.locomotion import SHORT_REPLAY_STEPS
 from doctor_rl.data.recorded import (
     RECORDED_VERSIONS,
     differing,
@@ -110,11 +112,20 @@ def main() -> None:
         }
         robot = task.split("-")[0]
         if not task.startswith("maze2d") and not task.endswith("-random"):
-            mine = args.minari / "doctor-rl-behaviour" / f"{robot}-seed{args.seed}"
-            recorded = json.loads((ROOT / build.source).read_text())
+            folder = f"{robot}-seed{args.seed}"
+            source = ROOT / build.source
+            if task.endswith("short-replay"):
+                # Its own short run: compared with the full run's first chunks, which the
+                # same PPO and seed must reproduce evaluation for evaluation.
+                steps = SHORT_REPLAY_STEPS[robot]
+                folder += f"-budget{steps}-every{BEHAVIOUR_RECIPES[robot].checkpoint_every}"
+                source = ROOT / f"docs/results/build_locomotion_{robot}.json"
+            mine = args.minari / "doctor-rl-behaviour" / folder
+            recorded = json.loads(source.read_text())
+            rebuilt = _evaluations((mine / "evaluations.csv").read_text())
             row["behaviour_evaluations"] = {
-                "rebuilt": _evaluations((mine / "evaluations.csv").read_text()),
-                "recorded": _evaluations(recorded["behaviour_evaluations_csv"]),
+                "rebuilt": rebuilt,
+                "recorded": _evaluations(recorded["behaviour_evaluations_csv"])[: len(rebuilt)],
             }
         print(json.dumps({k: v for k, v in row.items() if k != "behaviour_evaluations"}))
         rows.append(row)
