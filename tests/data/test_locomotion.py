@@ -213,3 +213,18 @@ def test_short_replay_is_every_transition_of_its_own_short_run(minari_root: Path
     assert again.dataset.content_hash() == built.dataset.content_hash()
     with pytest.raises(ValueError, match="--steps does not apply"):
         build_dataset("hopper-short-replay", steps=100, overwrite=True, **budget)  # type: ignore[arg-type]
+
+
+def test_behaviour_training_gives_back_the_callers_thread_count(tmp_path: Path) -> None:
+    """It trains at one thread; the main job trained Doctor at one thread after it."""
+    import torch
+
+    before = torch.get_num_threads()
+    torch.set_num_threads(2)
+    try:
+        BehaviourTrainer(TINY_PPO, seed=0, folder=tmp_path / "b", progress=False).train(
+            until_chunk=0
+        )
+        assert torch.get_num_threads() == 2
+    finally:
+        torch.set_num_threads(before)

@@ -589,11 +589,21 @@ class BehaviourTrainer:
         if start > last:
             return
         self._check_versions(fresh=latest is None)
+        # One thread while the agent trains (its results depend on the thread count); the
+        # caller's count is put back after, or a build followed by training in the same
+        # process (the main job) trained at one thread on a 2-core machine.
+        threads = torch.get_num_threads()
         torch.set_num_threads(1)
+        try:
+            self._train_chunks(start, last)
+        finally:
+            torch.set_num_threads(threads)
+
+    def _train_chunks(self, start: int, last: int) -> None:
         env, recorder = _make_train_env(self.recipe)
         model = _new_model(self.recipe, env, self.seed)
-        if latest is not None:
-            self._load_into(model, env, latest)
+        if start > 0:  # resume from the latest complete chunk
+            self._load_into(model, env, start - 1)
         bar = None
         if self.progress:
             from tqdm.auto import tqdm
