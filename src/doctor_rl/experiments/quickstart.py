@@ -49,10 +49,11 @@ class Stage:
 
 
 STAGES: dict[str, Stage] = {
-    # Measured (docs/results/quickstart.md): the budget that dials on 2 cores in minutes.
+    # Measured (docs/results/quickstart_stages/): the smallest budget of those tried that
+    # dials at every decile (3000 steps did not), ≈ 3 min of training on 2 cores.
     "hopper-short-replay": Stage(
         "hopper-short-replay",
-        overrides={"steps": 4000, "warmup_steps": 400, "checkpoint_every": 1000},
+        overrides={"steps": 3500, "warmup_steps": 350, "checkpoint_every": 1000},
     ),
     # The 0.1 main job (5000 steps of the cpu preset, ≈ 20 min here).
     "maze2d-umaze": Stage("maze2d-umaze", episodes=10, num_candidates=64, dataset_steps=100_000),
