@@ -256,6 +256,8 @@ def format_table(summary: dict[str, Any]) -> str:
         "of the data's return range",
         f"wall time {summary['wall_s']} s (data {summary['data_wall_s']} s, training "
         f"{summary['train_wall_s']} s, evaluation {summary['eval_wall_s']} s)",
+        f"made by `doctor-rl quickstart --task {summary['task']} --seed {summary['seed']}` "
+        f"at {summary['code_version']}; plot quickstart.png, everything in quickstart.json",
     ]
     return "\n".join(lines)
 
@@ -274,6 +276,10 @@ def plot_quickstart(summary: dict[str, Any], path: Path) -> None:
     top = max(max(targets), max(a + e for a, e in zip(achieved, errors, strict=True))) * 1.08
     ax.plot([0, top], [0, top], "k--", lw=1, label="ideal (achieved = target)")
     ax.errorbar(targets, achieved, yerr=errors, fmt="o-", capsize=4, label=summary["method"])
+    graded = [r["target_return"] for r in rows if r["graded"]]
+    ax.axvspan(
+        min(graded), max(graded), color="tab:green", alpha=0.08, label="graded: the data's deciles"
+    )
     ax.axvline(
         summary["dataset_return_min_max_median"][1], color="grey", lw=1, ls=":", label="data's max"
     )
@@ -281,7 +287,7 @@ def plot_quickstart(summary: dict[str, Any], path: Path) -> None:
     ax.set_xlabel(f"target return (γ={gamma:g})")
     ax.set_ylabel("achieved return (mean ± std over episodes)")
     ax.set_title(
-        f"{summary['task']}: ask for a return, get it — {summary['config']['steps']} steps",
+        f"{summary['task']}: achieved vs asked-for return — {summary['config']['steps']} steps",
         fontsize=10,
     )
     ax.set_xlim(0, top)
