@@ -36,11 +36,33 @@ def _busy_processes() -> int:
     return busy
 
 
+def report(rows_path: Path) -> str:
+    """The runs of ``rows_path`` as one markdown table (``--report``)."""
+    rows = [json.loads(line) for line in rows_path.read_text().splitlines() if line.strip()]
+    names = ["p10", "p30", "p50", "p70", "p90", "max", "1.25×max"]
+    targets = rows[0]["targets"]
+    head = " | ".join(f"{n} ({t:.0f})" for n, t in zip(names, targets, strict=True))
+    lines = [
+        f"| method | steps | width | {head} | rises | error (% of range) | train s | busy |",
+        "|---|---|---|" + "---|" * len(names) + "---|---|---|---|",
+    ]
+    for row in sorted(rows, key=lambda r: (r["method"], r["steps"], r["width"])):
+        dial = row["dial"]
+        cells = " | ".join(f"{a:.0f}" for a in row["achieved"])
+        lines.append(
+            f"| {row['method']} | {row['steps']} | {row['width']} | {cells} | "
+            f"{'yes' if dial['rises_at_every_step'] else 'no'} | "
+            f"{100 * dial['mean_abs_error_share_of_range']:.1f} | {row['train_wall_s']:.0f} | "
+            f"{row['other_busy_processes']} |"
+        )
+    return "\n".join(lines)
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--task", default=DEFAULT_TASK)
     parser.add_argument("--method", default="doctor", choices=("doctor", "mtm", "dt"))
-    parser.add_argument("--steps", type=int, required=True)
+    parser.add_argument("--steps", type=int, default=3500)
     parser.add_argument("--width", type=int, default=128)
     parser.add_argument("--num-candidates", type=int, default=16)
     parser.add_argument("--episodes", type=int, default=5)
@@ -48,6 +70,13 @@ def main() -> None:
     parser.add_argument("--config", default="{}", help="More TrainConfig fields, as JSON.")
     parser.add_argument("--runs", default="runs/quickstart_stages", help="Where runs go.")
     parser.add_argument("--out", type=Path, required=True, help="JSON lines to append to.")
+    parser.add_argument(
+        "--report", action="store_true", help="Only print --out's runs as a markdown table."
+    )
+    args, _ = parser.parse_known_args()
+    if args.report:
+        print(report(args.out))
+        return
     args = parser.parse_args()
     extra = json.loads(args.config)
     name = f"{args.task}_{args.method}_s{args.steps}_w{args.width}_N{args.num_candidates}"
@@ -72,7 +101,9 @@ def main() -> None:
         "name": name,
         "command": "python benchmarks/quickstart_stage.py "
         + " ".join(
-            f"--{k.replace('_', '-')} {v}" for k, v in vars(args).items() if k not in ("out",)
+            f"--{k.replace('_', '-')} {v}"
+            for k, v in vars(args).items()
+            if k not in ("out", "report")
         ),
         "task": args.task,
         "method": args.method,
