@@ -43,14 +43,20 @@ def report(rows_path: Path) -> str:
     targets = rows[0]["targets"]
     head = " | ".join(f"{n} ({t:.0f})" for n, t in zip(names, targets, strict=True))
     lines = [
-        f"| method | steps | width | {head} | rises | error (% of range) | train s | busy |",
-        "|---|---|---|" + "---|" * len(names) + "---|---|---|---|",
+        f"| method | steps | width | seed | {head} | rises | error (% of range) | train s | busy |",
+        "|---|---|---|---|" + "---|" * len(names) + "---|---|---|---|",
     ]
-    for row in sorted(rows, key=lambda r: (r["method"], r["steps"], r["width"])):
+    for row in sorted(rows, key=lambda r: (r["method"], r["steps"], r["width"], r["seed"])):
         dial = row["dial"]
-        cells = " | ".join(f"{a:.0f}" for a in row["achieved"])
+        if row["targets"] == targets:
+            cells = " | ".join(f"{a:.0f}" for a in row["achieved"])
+        else:  # other data (another seed): its own targets beside what it achieved
+            cells = " | ".join(
+                f"{a:.0f} (of {t:.0f})"
+                for a, t in zip(row["achieved"], row["targets"], strict=True)
+            )
         lines.append(
-            f"| {row['method']} | {row['steps']} | {row['width']} | {cells} | "
+            f"| {row['method']} | {row['steps']} | {row['width']} | {row['seed']} | {cells} | "
             f"{'yes' if dial['rises_at_every_step'] else 'no'} | "
             f"{100 * dial['mean_abs_error_share_of_range']:.1f} | {row['train_wall_s']:.0f} | "
             f"{row['other_busy_processes']} |"
@@ -80,6 +86,8 @@ def main() -> None:
     args = parser.parse_args()
     extra = json.loads(args.config)
     name = f"{args.task}_{args.method}_s{args.steps}_w{args.width}_N{args.num_candidates}"
+    if args.seed:
+        name += f"_seed{args.seed}"
     if extra:
         name += "_" + "_".join(f"{k}-{v}" for k, v in sorted(extra.items()))
     busy = _busy_processes()
