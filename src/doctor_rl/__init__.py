@@ -6,7 +6,7 @@ libraries are imported by the modules that use them.
 
 from typing import Any
 
-__version__ = "0.2.0"
+from doctor_rl._version import __version__
 
 __all__ = ["__version__", "load"]
 

@@ -274,7 +274,7 @@ def value_calibration(
     value head (for ``paper``, q sees R itself, so it is not reported)."""
     if doctor.design == "paper":
         return {}
-    from doctor_rl.experiments.metrics import spearman
+    from doctor_rl.stats import spearman
 
     latents = doctor.value_inputs(None, batch["states"], batch["actions"], batch["timesteps"])
     q = doctor.value_head.q(latents, batch["actions"]).float()

@@ -7,7 +7,7 @@ import subprocess
 from importlib import metadata
 from pathlib import Path
 
-import doctor_rl
+from doctor_rl._version import __version__
 
 _TRACKED_PACKAGES = (
     "numpy",
@@ -33,7 +33,7 @@ def versions_of(names: tuple[str, ...]) -> dict[str, str]:
 
 
 def package_versions(extra: tuple[str, ...] = ()) -> dict[str, str]:
-    return {"doctor-rl": doctor_rl.__version__, **versions_of((*_TRACKED_PACKAGES, *extra))}
+    return {"doctor-rl": __version__, **versions_of((*_TRACKED_PACKAGES, *extra))}
 
 
 def _git(*args: str) -> str:
@@ -57,5 +57,5 @@ def code_version() -> str:
         # Dirty = the package's own source differs from the commit (docs do not count).
         dirty = bool(_git("status", "--porcelain", "--untracked-files=no", "--", str(root)))
     except (OSError, subprocess.SubprocessError):
-        return doctor_rl.__version__
-    return f"{doctor_rl.__version__}+g{commit}" + (".dirty" if dirty else "")
+        return __version__
+    return f"{__version__}+g{commit}" + (".dirty" if dirty else "")
