@@ -240,12 +240,8 @@ def data_info(
     dataset = load(spec, task)
     stats = dataset.return_stats()
     content_hash = dataset.content_hash()
+    # (a content hash recorded at build that the data no longer match is refused by load)
     built: dict[str, Any] = dataset.metadata.get("doctor_rl", {})
-    recorded = built.get("content_hash")
-    if recorded is not None and recorded != content_hash:
-        raise DatasetError(
-            dataset.source, f"content hash {content_hash} differs from the recorded {recorded}"
-        )
     info: dict[str, Any] = {
         "source": dataset.source,
         "episodes": dataset.num_episodes,

@@ -112,19 +112,20 @@ def from_record(
     where: str,
     *,
     retired: dict[str, str] | None = None,
-    required: bool = False,
 ) -> T:
     """Build dataclass ``cls`` from ``data`` (a parsed JSON object), checking every field
     against its annotation; nested dataclasses are built the same way. ``where`` names the
     record in errors (a file, or ``file: field``). ``retired``: fields of older versions,
-    with why they went. ``required``: every field must be present (a record we wrote)."""
+    with why they went."""
     if not isinstance(data, dict):
         raise RecordError(f"{where}: must be a JSON object, not a {type(data).__name__}")
     hints = get_type_hints(cls)
     fields = {f.name: f for f in dataclasses.fields(cls)}  # type: ignore[arg-type]
-    for name in sorted(set(data) & set(retired or {})):
+    retired = retired or {}
+    old = sorted(set(data) & set(retired))
+    if old:
         raise RecordError(
-            f"{where}: config field '{name}' is from an older doctor-rl ({(retired or {})[name]}); "
+            f"{where}: config field '{old[0]}' is from an older doctor-rl ({retired[old[0]]}); "
             "retrain the run with this version"
         )
     unknown = sorted(set(data) - set(fields))
@@ -133,10 +134,6 @@ def from_record(
             f"{where}: unknown field{'s' if len(unknown) > 1 else ''} {', '.join(unknown)} "
             f"(known: {', '.join(fields)})"
         )
-    if required:
-        missing = [n for n in fields if n not in data]
-        if missing:
-            raise RecordError(f"{where}: missing field(s) {', '.join(missing)}")
     values: dict[str, Any] = {}
     for name, value in data.items():
         kind = hints[name]
@@ -144,12 +141,10 @@ def from_record(
             raise RecordError(f"{where}: {name} must be {_describe(kind)}, got {json.dumps(value)}")
         if dataclasses.is_dataclass(kind) and isinstance(kind, type):
             value = from_record(kind, value, f"{where}: {name}")
-        elif get_origin(kind) is tuple or (
-            get_origin(kind) in (Union, types.UnionType)
-            and any(get_origin(a) is tuple for a in get_args(kind))
-            and isinstance(value, list)
+        elif isinstance(value, list) and any(
+            get_origin(a) is tuple for a in (kind, *get_args(kind))
         ):
-            value = tuple(value)
+            value = tuple(value)  # JSON has lists; a tuple field (or tuple | None) gets a tuple
         values[name] = value
     try:
         return cls(**values)

@@ -162,34 +162,33 @@ def _build_registry() -> dict[str, Task]:
                 reward_type=reward_type,
                 default_build_steps=spec["size"],
             )
-    for robot, (env_id, obs_dim, act_dim, lo, hi) in _LOCOMOTION.items():
+
+    def locomotion(robot: str, kind: str, **extra: Any) -> Task:
+        env_id, obs_dim, act_dim, lo, hi = _LOCOMOTION[robot]
+        return Task(
+            name=f"{robot}-{kind}",
+            family="locomotion",
+            env_id=env_id,
+            max_episode_steps=1000,
+            obs_dim=obs_dim,
+            act_dim=act_dim,
+            d4rl_reference=_d4rl(lo, hi),
+            **extra,
+        )
+
+    for robot in _LOCOMOTION:
         for kind in _LOCOMOTION_KINDS:
-            name = f"{robot}-{kind}"
             minari_kind = _MINARI_LOCOMOTION.get(kind)
-            tasks[name] = Task(
-                name=name,
-                family="locomotion",
-                env_id=env_id,
-                max_episode_steps=1000,
-                obs_dim=obs_dim,
-                act_dim=act_dim,
-                d4rl_reference=_d4rl(lo, hi),
+            tasks[f"{robot}-{kind}"] = locomotion(
+                robot,
+                kind,
                 minari_id=None if minari_kind is None else f"mujoco/{robot}/{minari_kind}-v0",
                 default_build_steps=2_000_000 if kind == "medium-expert" else 1_000_000,
             )
     # Not a D4RL dataset: every transition of a short behaviour run (weak to good), the
     # medium-replay recipe at a small scale, built in about a minute. The README's main
     # job dials returns on it (doctor_rl.data.locomotion, "short-replay").
-    env_id, obs_dim, act_dim, lo, hi = _LOCOMOTION["hopper"]
-    tasks["hopper-short-replay"] = Task(
-        name="hopper-short-replay",
-        family="locomotion",
-        env_id=env_id,
-        max_episode_steps=1000,
-        obs_dim=obs_dim,
-        act_dim=act_dim,
-        d4rl_reference=_d4rl(lo, hi),
-    )
+    tasks["hopper-short-replay"] = locomotion("hopper", "short-replay")
     for tool, (env_id, obs_dim, act_dim, steps, lo, hi) in _ADROIT.items():
         name = f"{tool}-cloned"
         tasks[name] = Task(

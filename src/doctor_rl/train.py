@@ -230,12 +230,7 @@ class Trainer:
         truncate_csv(self.run_dir / "metrics.csv", "step", step)
 
     def save(self) -> Path:
-        folder = self._save()
-        prune_checkpoints(self.run_dir, self.config.keep_checkpoints)
-        return folder
-
-    def _save(self) -> Path:
-        return save_checkpoint(
+        folder = save_checkpoint(
             self.run_dir,
             self.step,
             self.model,
@@ -246,6 +241,8 @@ class Trainer:
                 "mask_rng": dict(self.mask_rng.bit_generator.state),
             },
         )
+        prune_checkpoints(self.run_dir, self.config.keep_checkpoints)
+        return folder
 
     # ------------------------------------------------------------------ one step
     def train_step(self, lr: float | None = None) -> dict[str, float]:
