@@ -233,6 +233,8 @@ def test_every_method_shares_one_discount() -> None:
         ("threads", 0, "threads must be a positive integer"),
         ("lr", float("nan"), "lr must be a finite positive number"),
         ("discount", float("nan"), "discount must be in"),
+        ("keep_checkpoints", -1, r"keep_checkpoints must be 0 \(keep all\) or a positive"),
+        ("keep_checkpoints", 2.5, r"keep_checkpoints must be 0 \(keep all\) or a positive"),
     ],
 )
 def test_config_refuses_bad_values_where_it_is_built(

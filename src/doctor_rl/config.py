@@ -151,7 +151,8 @@ class TrainConfig:
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, int) or value < 1:
                 raise ValueError(f"{name} must be a positive integer, got {value!r}")
-        if isinstance(self.keep_checkpoints, bool) or self.keep_checkpoints < 0:
+        keep = self.keep_checkpoints
+        if isinstance(keep, bool) or not isinstance(keep, int) or keep < 0:
             raise ValueError(
                 f"keep_checkpoints must be 0 (keep all) or a positive integer, "
                 f"got {self.keep_checkpoints!r}"
