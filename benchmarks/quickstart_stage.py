@@ -124,6 +124,8 @@ def main() -> None:
         "achieved": [r["achieved_return"] for r in summary["rows"]],
         "achieved_std": [r["achieved_return_std"] for r in summary["rows"]],
         "dial": summary["dial"],
+        "config": summary["config"],  # the full TrainConfig (discount, sizes, budget)
+        "double_check": summary["double_check"],  # MTM and DT ignore it (one token)
         "train_wall_s": summary["train_wall_s"],
         "eval_wall_s": summary["eval_wall_s"],
         "other_busy_processes": busy,
