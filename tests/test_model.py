@@ -194,14 +194,17 @@ def test_changing_the_future_leaves_q_at_t_unchanged(position: int) -> None:
 
 @pytest.mark.parametrize("decoder_layers", [1, 2])
 def test_value_pass_equals_the_full_decoder_at_the_state_tokens(decoder_layers: int) -> None:
-    """The value pass's last layer computes the state tokens alone; the result is the
-    full decoder's output read at the state tokens (what it computed before 0.2)."""
+    """The value pass's last layer computes the state tokens alone, and the last action
+    token is left out; the result is PyTorch's own encoder and decoder, run over every
+    state and action token with a causal mask, read at the state tokens (what it
+    computed before 0.2)."""
     torch.manual_seed(0)
     config = ModelConfig(width=32, decoder_layers=decoder_layers, heads=2, value_width=32)
     model = Doctor(OBS, ACT, K, config, "causal").eval().transformer
     _, states, actions, timesteps = _inputs()
     tokens = model.embed(torch.zeros(states.shape[:2]), states, actions, timesteps)
-    order, mask = model._value_tokens, model._causal_mask
+    order = model._value_tokens
+    mask = torch.triu(torch.ones(2 * K, 2 * K, dtype=torch.bool), diagonal=1)
     encoded = model.encoder_norm(model.encoder(tokens[:, order], mask=mask, is_causal=True))
     decoded = model.decoder(encoded + model.decoder_embedding[order], mask=mask, is_causal=True)
     full = model.decoder_norm(decoded)[:, 0::2]
@@ -254,4 +257,38 @@ def test_ema_moves_what_the_target_reads_and_its_bootstrap_is_unchanged(design: 
         every.value_head.q(second[:, 1], actions[:, 1]),
         rtol=0,
         atol=0,
+    )
+
+
+@pytest.mark.parametrize("causal", [False, True])
+@pytest.mark.parametrize("rows", [None, slice(0, None, 2), slice(3, 5)])
+def test_block_forward_is_pytorchs_layer(causal: bool, rows: slice | None) -> None:
+    """``block_forward`` computes what ``nn.TransformerEncoderLayer`` does (with the
+    same parameters), at every token or at ``rows`` only; in training mode its dropout
+    is active and the gradients match."""
+    from doctor_rl.model import block_forward, transformer_blocks
+
+    torch.manual_seed(0)
+    layer = transformer_blocks(ModelConfig(width=32, heads=4, dropout=0.0), 1).layers[0]
+    x = torch.randn(3, 9, 32, requires_grad=True)
+    mask = torch.triu(torch.ones(9, 9, dtype=torch.bool), diagonal=1) if causal else None
+    picked = slice(None) if rows is None else rows
+    expected = layer(x, src_mask=mask, is_causal=causal)[:, picked]
+    got = block_forward(layer, x, causal=causal, rows=rows)
+    torch.testing.assert_close(got, expected)
+    (grad_expected,) = torch.autograd.grad(expected.square().sum(), x)
+    (grad_got,) = torch.autograd.grad(got.square().sum(), x)
+    torch.testing.assert_close(grad_got, grad_expected)
+    if causal:  # row i never sees a later token
+        later = x.detach().clone()
+        later[:, -1] += 1.0
+        changed = block_forward(layer, later, causal=True, rows=rows)
+        torch.testing.assert_close(changed[:, :-1], got.detach()[:, :-1])
+    dropping = transformer_blocks(ModelConfig(width=32, heads=4, dropout=0.5), 1).layers[0].train()
+    first = block_forward(dropping, x.detach(), causal=causal, rows=rows)
+    assert not torch.equal(first, block_forward(dropping, x.detach(), causal=causal, rows=rows))
+    dropping.eval()
+    assert torch.equal(
+        block_forward(dropping, x.detach(), causal=causal, rows=rows),
+        block_forward(dropping, x.detach(), causal=causal, rows=rows),
     )

@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import numpy as np
 import torch
+import torch.nn.functional as F
 from torch import Tensor, nn
 
 from doctor_rl.config import ModelConfig
@@ -34,7 +35,10 @@ def token_index(step: int | Tensor, modality: int) -> int | Tensor:
 
 
 def transformer_blocks(config: ModelConfig, layers: int) -> nn.TransformerEncoder:
-    """Pre-norm transformer blocks (GELU, 4× MLP) at the config's width, heads and dropout."""
+    """Pre-norm transformer blocks (GELU, 4× MLP) at the config's width, heads and dropout.
+
+    PyTorch's modules hold the parameters (their names, shapes and initialisation are
+    the checkpoints'); :func:`run_blocks` runs them."""
     layer = nn.TransformerEncoderLayer(
         d_model=config.width,
         nhead=config.heads,
@@ -45,6 +49,60 @@ def transformer_blocks(config: ModelConfig, layers: int) -> nn.TransformerEncode
         norm_first=True,
     )
     return nn.TransformerEncoder(layer, num_layers=layers, enable_nested_tensor=False)
+
+
+def run_blocks(blocks: nn.TransformerEncoder, x: Tensor, causal: bool = False) -> Tensor:
+    """``blocks(x)`` (``causal``: each token attends to itself and the ones before it),
+    computed by :func:`block_forward`."""
+    for layer in blocks.layers:
+        x = block_forward(layer, x, causal=causal)
+    return x
+
+
+def block_forward(
+    layer: nn.Module, x: Tensor, causal: bool = False, rows: slice | None = None
+) -> Tensor:
+    """A pre-norm :class:`nn.TransformerEncoderLayer` (as :func:`transformer_blocks`
+    builds it), the same function as its ``forward`` with fewer layout copies: one packed
+    q/k/v product read in place by ``scaled_dot_product_attention`` (PyTorch's module
+    moves the batch to the middle and back, copying at every step).
+
+    ``rows``: compute the outputs at those tokens only (queries there, keys and values at
+    every token), ``== block(x)[:, rows]``; with ``causal``, row i of the sequence attends
+    to the tokens up to i."""
+    assert isinstance(layer, nn.TransformerEncoderLayer) and layer.norm_first
+    attention = layer.self_attn
+    batch, length, width = x.shape
+    heads = attention.num_heads
+    dim = width // heads
+    weight, bias = attention.in_proj_weight, attention.in_proj_bias
+    normed = layer.norm1(x)
+    mask: Tensor | None = None
+    if rows is None:
+        qkv = F.linear(normed, weight, bias).view(batch, length, 3, heads, dim)
+        query, key, value = qkv.permute(2, 0, 3, 1, 4).unbind(0)  # (B, H, L, D) each
+        residual = x
+    else:
+        queries = torch.arange(length, device=x.device)[rows]
+        q = F.linear(normed[:, rows], weight[:width], bias[:width])
+        query = q.view(batch, -1, heads, dim).transpose(1, 2)
+        kv = F.linear(normed, weight[width:], bias[width:]).view(batch, length, 2, heads, dim)
+        key, value = kv.permute(2, 0, 3, 1, 4).unbind(0)
+        residual = x[:, rows]
+        if causal:  # True = may attend
+            mask = queries[:, None] >= torch.arange(length, device=x.device)[None, :]
+    attended = F.scaled_dot_product_attention(
+        query,
+        key,
+        value,
+        attn_mask=mask,
+        dropout_p=attention.dropout if layer.training else 0.0,
+        is_causal=causal and rows is None,
+    )
+    merged = attended.transpose(1, 2).reshape(batch, residual.shape[1], width)
+    out = residual + layer.dropout1(attention.out_proj(merged))
+    feed = layer.linear2(layer.dropout(F.gelu(layer.linear1(layer.norm2(out)))))
+    return out + layer.dropout2(feed)  # type: ignore[no-any-return]
 
 
 class DecodingHead(nn.Module):
@@ -62,7 +120,6 @@ class DecodingHead(nn.Module):
 
 class MaskedTrajectoryModel(nn.Module):
     _value_tokens: Tensor
-    _causal_mask: Tensor
 
     def __init__(self, obs_dim: int, act_dim: int, context: int, config: ModelConfig):
         super().__init__()
@@ -97,26 +154,25 @@ class MaskedTrajectoryModel(nn.Module):
         # Token order of the value pass: s_0, a_0, s_1, a_1, …
         sa = [token_index(t, m) for t in range(context) for m in (STATE, ACTION)]
         self.register_buffer("_value_tokens", torch.tensor(sa), persistent=False)
-        causal = torch.triu(torch.ones(2 * context, 2 * context, dtype=torch.bool), diagonal=1)
-        self.register_buffer("_causal_mask", causal, persistent=False)
 
     # ------------------------------------------------------------------ tokens
     def embed(self, returns: Tensor, states: Tensor, actions: Tensor, timesteps: Tensor) -> Tensor:
         """(B, K, ·) inputs → (B, 3K, width) tokens."""
-        batch, steps = states.shape[:2]
-        tokens = torch.stack(
-            [
-                self.embed_return(returns.unsqueeze(-1)),
-                self.embed_state(states),
-                self.embed_action(actions),
-            ],
-            dim=2,
-        )  # (B, K, 3, width)
-        tokens = tokens + self.modality_embedding + self.position_embedding[:steps, None]
+        parts = [self.embed_return(returns.unsqueeze(-1)), self.embed_state(states)]
+        parts.append(self.embed_action(actions))
+        return self._embed_steps(parts, RETURN, timesteps)
+
+    def _embed_steps(self, parts: list[Tensor], first: int, timesteps: Tensor) -> Tensor:
+        """Embedded modalities ``first, first + 1, …`` ((B, K, width) each) → (B, M·K,
+        width) step-major tokens, with the modality, position and timestep embeddings."""
+        batch, steps = timesteps.shape
+        tokens = torch.stack(parts, dim=2)  # (B, K, M, width)
+        modality = self.modality_embedding[first : first + len(parts)]
+        tokens = tokens + modality + self.position_embedding[:steps, None]
         if self.timestep_embedding is not None:
             clipped = timesteps.clamp(0, self.config.max_timestep)
             tokens = tokens + self.timestep_embedding(clipped)[:, :, None]
-        return tokens.reshape(batch, NUM_MODALITIES * steps, -1)
+        return tokens.reshape(batch, len(parts) * steps, -1)
 
     # ------------------------------------------------------------------ reconstruction
     def forward(
@@ -135,7 +191,7 @@ class MaskedTrajectoryModel(nn.Module):
         """
         hidden = self._decoder_input(returns, states, actions, timesteps, visible)
         batch, length, width = hidden.shape
-        decoded = self.decoder_norm(self.decoder(hidden))
+        decoded = self.decoder_norm(run_blocks(self.decoder, hidden))
         latents = decoded.reshape(batch, length // NUM_MODALITIES, NUM_MODALITIES, width)
         return {
             "returns": self.return_head(latents[:, :, RETURN]).squeeze(-1),
@@ -161,7 +217,7 @@ class MaskedTrajectoryModel(nn.Module):
         hidden = self._decoder_input(returns, states, actions, timesteps, visible)
         state, action = token_index(position, STATE), token_index(position, ACTION)
         rows = slice(int(state), int(action) + 1)  # the two tokens are adjacent
-        decoded = self._decode_rows(hidden, rows, None)
+        decoded = self._decode_rows(hidden, rows, False)
         return {
             "actions": torch.tanh(self.action_head(decoded[:, 1])),
             "state_latents": decoded[:, 0],
@@ -173,16 +229,18 @@ class MaskedTrajectoryModel(nn.Module):
 
         The latent of step t is a function of ``s_0..s_t`` and ``a_0..a_{t−1}`` only:
         it never sees a return token nor the future (METHOD.md §4, requirements 1–2).
+        The tokens ``s_0, a_0, …, s_{K−1}``: the last action would only be seen by tokens
+        after it, and no state token is, so it is left out (the latents are the same).
         """
         steps = states.shape[1]
-        returns = torch.zeros(states.shape[:2], dtype=states.dtype, device=states.device)
-        tokens = self.embed(returns, states, actions, timesteps)
-        order = self._value_tokens[: 2 * steps]
-        mask = self._causal_mask[: 2 * steps, : 2 * steps]
-        encoded = self.encoder_norm(self.encoder(tokens[:, order], mask=mask, is_causal=True))
+        tokens = self._embed_steps(
+            [self.embed_state(states), self.embed_action(actions)], STATE, timesteps
+        )[:, : 2 * steps - 1]
+        order = self._value_tokens[: 2 * steps - 1]
+        encoded = self.encoder_norm(run_blocks(self.encoder, tokens, causal=True))
         # Only the state tokens' outputs are read: the last layer computes those alone
         # (queries at the state tokens, keys and values at every token before them).
-        return self._decode_rows(encoded + self.decoder_embedding[order], slice(0, None, 2), mask)
+        return self._decode_rows(encoded + self.decoder_embedding[order], slice(0, None, 2), True)
 
     # ------------------------------------------------------------------ shared pieces
     def _decoder_input(
@@ -192,36 +250,20 @@ class MaskedTrajectoryModel(nn.Module):
         mask token at every other place, plus the decoder's position embedding."""
         tokens = self.embed(returns, states, actions, timesteps)
         batch, length, width = tokens.shape
-        encoded = self.encoder_norm(self.encoder(tokens[:, visible]))
+        encoded = self.encoder_norm(run_blocks(self.encoder, tokens[:, visible]))
         full = self.mask_token.to(encoded.dtype).expand(batch, length, width).clone()
         full[:, visible] = encoded
         return full + self.decoder_embedding[:length]
 
-    def _decode_rows(self, hidden: Tensor, rows: slice, mask: Tensor | None) -> Tensor:
+    def _decode_rows(self, hidden: Tensor, rows: slice, causal: bool) -> Tensor:
         """The decoder (and its final norm) read at the token ``rows`` only: every layer but
-        the last on all tokens, the last at ``rows`` (:func:`_layer_rows`). ``mask``: the
-        causal mask of the value pass, or None (the reconstruction pass)."""
+        the last on all tokens, the last at ``rows`` (:func:`block_forward`). ``causal``:
+        the value pass's attention, else the reconstruction pass's (bidirectional)."""
         *first, last = self.decoder.layers
         for layer in first:
-            hidden = layer(hidden, src_mask=mask, is_causal=mask is not None)
-        rows_mask = None if mask is None else mask[rows]
-        decoded: Tensor = self.decoder_norm(_layer_rows(last, hidden, rows, rows_mask))
+            hidden = block_forward(layer, hidden, causal=causal)
+        decoded: Tensor = self.decoder_norm(block_forward(last, hidden, causal=causal, rows=rows))
         return decoded
-
-
-def _layer_rows(layer: nn.Module, x: Tensor, rows: slice, mask: Tensor | None) -> Tensor:
-    """A pre-norm :class:`nn.TransformerEncoderLayer` (as :func:`transformer_blocks`
-    builds it) evaluated at the token ``rows`` only: the same function of ``x`` as
-    ``layer(x, src_mask=full mask)[:, rows]`` with ``mask`` = the full mask's ``rows``
-    (None: no mask), without computing the other rows' attention and MLP."""
-    assert isinstance(layer, nn.TransformerEncoderLayer) and layer.norm_first
-    normed = layer.norm1(x)
-    attended = layer.self_attn(normed[:, rows], normed, normed, attn_mask=mask, need_weights=False)[
-        0
-    ]
-    out: Tensor = x[:, rows] + layer.dropout1(attended)
-    feed = layer.linear2(layer.dropout(layer.activation(layer.linear1(layer.norm2(out)))))
-    return out + layer.dropout2(feed)  # type: ignore[no-any-return]
 
 
 # ---------------------------------------------------------------------- masks

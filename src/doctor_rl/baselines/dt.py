@@ -16,7 +16,7 @@ from torch import Tensor, nn
 from doctor_rl.config import ModelConfig
 from doctor_rl.doctor import Normalization
 from doctor_rl.double_check import ReturnConditionedHistory
-from doctor_rl.model import NUM_MODALITIES, STATE, transformer_blocks
+from doctor_rl.model import NUM_MODALITIES, STATE, run_blocks, transformer_blocks
 
 
 class DecisionTransformer(nn.Module):
@@ -34,14 +34,6 @@ class DecisionTransformer(nn.Module):
         self.blocks = transformer_blocks(config, config.encoder_layers + config.decoder_layers)
         self.final_norm = nn.LayerNorm(width)
         self.action_head = nn.Linear(width, act_dim)
-        length = NUM_MODALITIES * context
-        self.register_buffer(
-            "_causal_mask",
-            torch.triu(torch.ones(length, length, dtype=torch.bool), 1),
-            persistent=False,
-        )
-
-    _causal_mask: Tensor
 
     def forward(
         self, returns: Tensor, states: Tensor, actions: Tensor, timesteps: Tensor
@@ -57,9 +49,7 @@ class DecisionTransformer(nn.Module):
             ],
             dim=2,
         ).reshape(batch, NUM_MODALITIES * steps, -1)
-        length = tokens.shape[1]
-        mask = self._causal_mask[:length, :length]
-        hidden = self.final_norm(self.blocks(self.embed_norm(tokens), mask=mask, is_causal=True))
+        hidden = self.final_norm(run_blocks(self.blocks, self.embed_norm(tokens), causal=True))
         hidden = hidden.reshape(batch, steps, NUM_MODALITIES, -1)[:, :, STATE]
         return torch.tanh(self.action_head(hidden))
 
