@@ -23,6 +23,7 @@ LAYERS: list[tuple[str, set[str]]] = [
             "doctor_rl.tasks",
             "doctor_rl.envs",
             "doctor_rl.optimizer_state",
+            "doctor_rl.devices",
         },
     ),
     ("data", {"doctor_rl.data"}),  # the package and everything in it

@@ -11,6 +11,7 @@ import numpy as np
 from doctor_rl.baselines.dt import BatchedDTPolicy, DecisionTransformer
 from doctor_rl.checkpoint import latest_checkpoint, load_weights
 from doctor_rl.config import TrainConfig
+from doctor_rl.devices import torch_device
 from doctor_rl.doctor import Doctor, Normalization
 from doctor_rl.double_check import (
     BatchedDoctorPolicy,
@@ -44,6 +45,7 @@ class Agent:
     def load(cls, path: str | Path, device: str = "cpu") -> Agent:
         """``path``: a run folder (its latest checkpoint) or one checkpoint folder."""
         path = Path(path)
+        chosen = torch_device(device)
         if (path / "weights.safetensors").is_file():
             checkpoint, run_dir = path, path.parent.parent
         else:
@@ -61,7 +63,7 @@ class Agent:
         normalization = Normalization.load(run_dir / "normalization.json", task.obs_dim)
         model, _, _ = build_model(config, task.obs_dim, task.act_dim, config.resolved_context())
         load_weights(checkpoint, model)
-        model.to(device)
+        model.to(chosen)
         return cls(run_dir, checkpoint, config, normalization, model, dataset_record)
 
     @property

@@ -63,6 +63,9 @@ def save_checkpoint(
         )
     save_file(weights, str(tmp / "weights.safetensors"))
     saved: dict[str, torch.Tensor] = {"rng.torch": torch.get_rng_state()}
+    device = _device_of(online)
+    if device.type == "cuda":  # dropout on the GPU draws from the GPU's generator
+        saved["rng.cuda"] = torch.cuda.get_rng_state(device)
     optimizer_meta: dict[str, Any] = {}
     for name, optimizer in optimizers.items():
         tensors, meta = optimizer_tensors(name, optimizer)
@@ -155,6 +158,10 @@ def check_tensors(
     return wanted
 
 
+def _device_of(module: nn.Module) -> torch.device:
+    return next(module.parameters()).device
+
+
 def load_weights(folder: Path, module: nn.Module, prefix: str = "online") -> None:
     path = folder / "weights.safetensors"
     module.load_state_dict(check_tensors(path, prefix, read_tensors(path), module))
@@ -178,6 +185,9 @@ def load_checkpoint(
             restore_optimizer(name, optimizer, tensors, state["optimizers"][name])
         rng = tensors["rng.torch"]
         torch.set_rng_state(rng)
+        device = _device_of(online)
+        if device.type == "cuda" and "rng.cuda" in tensors:
+            torch.cuda.set_rng_state(tensors["rng.cuda"], device)
         if not isinstance(state.get("step"), int) or state["step"] < 0:
             raise ValueError(f"step must be a non-negative integer, got {state.get('step')!r}")
     except KeyError as exc:

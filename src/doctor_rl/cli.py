@@ -484,6 +484,7 @@ def eval_command(
     out: Annotated[
         str | None, typer.Option(help="Result JSON path; default RUN/eval/….json.")
     ] = None,
+    device: Annotated[str, typer.Option(help="torch device of the model, e.g. cuda.")] = "cpu",
     quiet: Annotated[bool, typer.Option("--quiet")] = False,
 ) -> None:
     """Evaluate a trained run at a target return; print mean ± std and the normalised score."""
@@ -495,7 +496,7 @@ def eval_command(
 
     if mode not in EVAL_MODES:
         raise ValueError(f"--mode must be one of {', '.join(EVAL_MODES)}, got {mode!r}")
-    agent = load(run)
+    agent = load(run, device=device)
     target = agent.resolve_target(target_return, target_score)
     check = DoubleCheckConfig(
         num_candidates=num_candidates,

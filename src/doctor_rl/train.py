@@ -28,6 +28,7 @@ from doctor_rl.checkpoint import (
 from doctor_rl.config import TrainConfig
 from doctor_rl.data.dataset import EpisodeDataset
 from doctor_rl.data.sampler import WindowSampler
+from doctor_rl.devices import torch_device
 from doctor_rl.doctor import Doctor, Normalization, ema_update, joint_loss, value_calibration
 from doctor_rl.files import write_json
 from doctor_rl.model import sample_training_mask
@@ -94,8 +95,13 @@ def _fused(config: TrainConfig) -> bool:
 def batch_to_tensors(
     batch: dict[str, np.ndarray], norm: Normalization, device: torch.device | str = "cpu"
 ) -> dict[str, torch.Tensor]:
+    # To a GPU from page-locked memory: the copy runs asynchronously (from pageable
+    # memory it is staged and synchronous). On the CPU the arrays are used in place.
+    pinned = torch.device(device).type == "cuda"
+
     def tensor(key: str) -> torch.Tensor:
-        return torch.from_numpy(batch[key]).to(device, non_blocking=True)
+        host = torch.from_numpy(batch[key])
+        return (host.pin_memory() if pinned else host).to(device, non_blocking=True)
 
     mask = tensor("mask")
     return {
@@ -157,7 +163,7 @@ class Trainer:
             dataset, self.context, seed=config.seed, return_discount=config.discount
         )
         self.mask_rng = np.random.default_rng([config.seed, 1])
-        self.device = torch.device(config.device)
+        self.device = torch_device(config.device, "config.device")
         self.model, self.target, self.optimizers = build_model(
             config, dataset.obs_dim, dataset.act_dim, self.context
         )
