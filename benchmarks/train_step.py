@@ -29,9 +29,10 @@ from _perf import RESULTS, MatmulShapes, floor_seconds, machine, timed, write_re
 from doctor_rl.config import preset
 from doctor_rl.data.dataset import Episode, EpisodeDataset
 from doctor_rl.files import write_json
+from doctor_rl.model import sample_training_mask
 from doctor_rl.provenance import code_version
 from doctor_rl.tasks import get_task
-from doctor_rl.train import Trainer
+from doctor_rl.train import Trainer, batch_to_tensors
 
 
 def synthetic(task: str, episodes: int = 50, length: int = 200) -> EpisodeDataset:
@@ -64,10 +65,14 @@ def main() -> None:
     parser.add_argument("--methods", nargs="+", default=["doctor", "mtm", "dt"])
     parser.add_argument("--precisions", nargs="+", default=["fp32", "bf16"])
     parser.add_argument("--out", type=Path, default=RESULTS / "perf_train_step.json")
+    parser.add_argument(
+        "--no-passes", action="store_true", help="skip the per-pass table (older code)"
+    )
     args = parser.parse_args()
     from torch.utils.flop_counter import FlopCounterMode
 
     rows = []
+    passes_rows: list[dict[str, object]] = []
     for name, task in SHAPES:
         if name not in args.presets:
             continue
@@ -87,6 +92,11 @@ def main() -> None:
             for _ in range(args.repeats):  # interleaved rounds
                 for method, (trainer, _, _) in trainers.items():
                     times[method].append(timed(trainer.train_step, repeats=1, warmup=0))
+            if "doctor" in trainers and "mtm" in trainers and not args.no_passes:
+                passes_rows.append(
+                    {"preset": name, "task": task, "precision": precision}
+                    | passes(trainers["doctor"][0], trainers["mtm"][0], args.repeats)
+                )
             for method, (trainer, shapes, flops) in trainers.items():
                 config = trainer.config
                 step_s = float(np.median(times[method]))
@@ -122,10 +132,59 @@ def main() -> None:
         "AUTO_MASK sequence (the same for Doctor and MTM)",
         "rows": rows,
         "doctor_over_mtm": ratios(rows),
+        "passes": passes_rows,
     }
     write_json(args.out, payload)
     if args.out.parent == RESULTS:
         write_report()
+
+
+def passes(doctor: Trainer, mtm: Trainer, repeats: int) -> dict[str, object]:
+    """Where Doctor's step goes beyond MTM's: the reconstruction pass, the online value
+    pass and the EMA target's value pass, each timed alone (forward, median of
+    ``repeats``) with its GFLOP; a step's backward, optimizers and EMA are the rest.
+    MTM's step is its reconstruction pass and the rest."""
+    from torch.utils.flop_counter import FlopCounterMode
+
+    config = doctor.config
+    batch = batch_to_tensors(
+        doctor.sampler.sample(config.batch_size), doctor.normalization, doctor.device
+    )
+    visible = torch.from_numpy(
+        sample_training_mask(
+            np.random.default_rng(0), doctor.context, config.mask_ratios, config.mask_mode_weights
+        )
+    )
+    inputs = batch["returns_to_go"], batch["states"], batch["actions"], batch["timesteps"]
+    model = doctor.model.transformer  # type: ignore[union-attr]
+    assert doctor.target is not None
+    target = doctor.target.transformer
+
+    def recon() -> object:
+        return model(*inputs, visible)
+
+    def value() -> object:
+        return model.value_latents(*inputs[1:])
+
+    def bootstrap() -> object:
+        with torch.no_grad():
+            return target.value_latents(*inputs[1:])
+
+    out: dict[str, object] = {}
+    doctor.model.train()
+    for part, fn in (("recon", recon), ("value", value), ("target", bootstrap)):
+        with torch.autocast("cpu", dtype=torch.bfloat16, enabled=config.bf16):
+            with FlopCounterMode(display=False) as counter:
+                fn()
+            out[f"{part}_gflop"] = counter.get_total_flops() / 1e9
+            out[f"{part}_s"] = float(
+                np.median([timed(fn, repeats=1, warmup=0) for _ in range(repeats)])
+            )
+    for name, trainer in (("doctor", doctor), ("mtm", mtm)):
+        out[f"{name}_step_s"] = float(
+            np.median([timed(trainer.train_step, repeats=1, warmup=0) for _ in range(repeats)])
+        )
+    return out
 
 
 def ratios(rows: list[dict[str, object]]) -> list[dict[str, object]]:
