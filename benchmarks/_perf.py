@@ -170,19 +170,25 @@ def _passes_section(train: Path) -> list[str]:
         f"From the training-step run above (`{data['command']}`): each forward pass timed",
         "alone (median), its GFLOP, and the two steps timed again beside them. Doctor's step",
         "is MTM's (reconstruction pass, its backward, AdamW) plus the online value pass, its",
-        "backward, the EMA target's value pass, Adam for the Q head and the EMA.",
+        "backward, the EMA target's value pass, Adam for the Q head and the EMA. *Step FLOP",
+        "ratio*: Doctor's GFLOP per step over MTM's (the training-step table): the ratio of",
+        "step times at equal efficiency.",
         "",
         "| preset | task | precision | recon fwd s (GFLOP) | value fwd s (GFLOP) | "
-        "target fwd s (GFLOP) | MTM step s | Doctor step s | FLOP ratio (fwd) |",
-        "|---|---|---|---|---|---|---|---|---|",
+        "target fwd s (GFLOP) | MTM step s | Doctor step s | step time ratio | "
+        "step FLOP ratio |",
+        "|---|---|---|---|---|---|---|---|---|---|",
     ]
+    steps = {(r["preset"], r["task"], r["precision"], r["method"]): r for r in data["rows"]}
     for r in data["passes"]:
-        fwd = (r["recon_gflop"] + r["value_gflop"] + r["target_gflop"]) / r["recon_gflop"]
+        key = (r["preset"], r["task"], r["precision"])
+        flops = steps[(*key, "doctor")]["gflop"] / steps[(*key, "mtm")]["gflop"]
         lines.append(
             f"| {r['preset']} | {r['task']} | {r['precision']} | "
             f"{r['recon_s']:.3f} ({r['recon_gflop']:.1f}) | {r['value_s']:.3f} ({r['value_gflop']:.1f}) | "
             f"{r['target_s']:.3f} ({r['target_gflop']:.1f}) | {r['mtm_step_s']:.3f} | "
-            f"{r['doctor_step_s']:.3f} | {fwd:.2f}× |"
+            f"{r['doctor_step_s']:.3f} | {r['doctor_step_s'] / r['mtm_step_s']:.2f}× | "
+            f"{flops:.2f}× |"
         )
     lines.append("")
     return lines

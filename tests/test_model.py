@@ -292,3 +292,28 @@ def test_block_forward_is_pytorchs_layer(causal: bool, rows: slice | None) -> No
         block_forward(dropping, x.detach(), causal=causal, rows=rows),
         block_forward(dropping, x.detach(), causal=causal, rows=rows),
     )
+
+
+def test_cpu_dropout_drops_the_rate_and_keeps_the_mean() -> None:
+    """The CPU dropout (16-bit integer masks): a share ``rate`` of the values dropped, the
+    rest scaled so the mean is kept, the gradient is the same mask and scale, the draws
+    follow torch's seed, and outside training it is the identity."""
+    from doctor_rl.model import dropout
+
+    x = torch.ones(1000, 1000, requires_grad=True)
+    torch.manual_seed(3)
+    out = dropout(x, 0.1, training=True)
+    kept = out.detach() != 0
+    assert abs(kept.float().mean().item() - 0.9) < 2e-3
+    assert abs(out.detach().mean().item() - 1.0) < 3e-3
+    scale = 65536 / (65536 - round(0.1 * 65536))
+    torch.testing.assert_close(out.detach()[kept], torch.full((int(kept.sum()),), scale))
+    out.sum().backward()
+    assert x.grad is not None
+    torch.testing.assert_close(x.grad, out.detach())  # d(x·m·s)/dx = m·s, and x = 1
+    torch.manual_seed(3)
+    assert torch.equal(dropout(x.detach(), 0.1, training=True), out.detach())
+    assert not torch.equal(dropout(x.detach(), 0.1, training=True), out.detach())
+    assert dropout(x, 0.1, training=False) is x and dropout(x, 0.0, training=True) is x
+    odd = dropout(torch.ones(3, 5, 7), 0.5, training=True)  # a size not a multiple of 4
+    assert odd.shape == (3, 5, 7) and 0 < int((odd == 0).sum()) < 105

@@ -19,6 +19,8 @@ This module imports neither Gymnasium nor the data layer.
 
 from __future__ import annotations
 
+from typing import Any
+
 import numpy as np
 import torch
 import torch.nn.functional as F
@@ -100,9 +102,45 @@ def block_forward(
         is_causal=causal and rows is None,
     )
     merged = attended.transpose(1, 2).reshape(batch, residual.shape[1], width)
-    out = residual + layer.dropout1(attention.out_proj(merged))
-    feed = layer.linear2(layer.dropout(F.gelu(layer.linear1(layer.norm2(out)))))
-    return out + layer.dropout2(feed)  # type: ignore[no-any-return]
+    rate, training = layer.dropout.p, layer.training
+    out = residual + dropout(attention.out_proj(merged), rate, training)
+    hidden = dropout(F.gelu(layer.linear1(layer.norm2(out))), rate, training)
+    return out + dropout(layer.linear2(hidden), rate, training)
+
+
+class _KeepAndScale(torch.autograd.Function):
+    """``x · keep · scale`` with ``keep`` a bool mask: the mask, not a float copy of it,
+    is what the backward keeps."""
+
+    @staticmethod
+    def forward(ctx: Any, x: Tensor, keep: Tensor, scale: float) -> Tensor:
+        ctx.save_for_backward(keep)
+        ctx.scale = scale
+        return torch.where(keep, x, x.new_zeros(())).mul_(scale)
+
+    @staticmethod
+    def backward(ctx: Any, grad: Tensor) -> tuple[Tensor, None, None]:
+        (keep,) = ctx.saved_tensors
+        return torch.where(keep, grad, grad.new_zeros(())).mul_(ctx.scale), None, None
+
+
+def dropout(x: Tensor, rate: float, training: bool) -> Tensor:
+    """Inverted dropout. On a GPU, PyTorch's. On the CPU, PyTorch's ``bernoulli_`` draws
+    one number per element in a serial loop (a third of the ``paper`` step's time here);
+    this draws the mask as 16-bit integers, four from each 64-bit draw of torch's
+    generator (so checkpoints and seeds cover it): a quarter of the draws (the step
+    times are in docs/results/perf.md). The rate is rounded to a multiple of 2⁻¹⁶
+    (0.1 → 0.100006); the kept values are scaled by 1 / (1 − the rounded rate)."""
+    if not training or rate == 0.0:
+        return x
+    if x.device.type != "cpu":
+        return F.dropout(x, rate, training=True)
+    dropped = round(rate * 65536)  # of 65536 values of a uniform 16-bit integer
+    count = x.numel()
+    bits = torch.empty((count + 3) // 4, dtype=torch.int64).random_(-(2**63), 2**63 - 1)
+    keep = bits.view(torch.int16)[:count].view(x.shape) >= dropped - 32768
+    out: Tensor = _KeepAndScale.apply(x, keep, 65536 / (65536 - dropped))  # type: ignore[no-untyped-call]
+    return out
 
 
 class DecodingHead(nn.Module):
