@@ -93,7 +93,11 @@ def write_report() -> None:
     ]
     for suffix, title in (("", "Training step"), ("_before", "Training step, before")):
         lines += _train_section(RESULTS / f"perf_train_step{suffix}.json", title)
-    for suffix, title in (("", "Double-check step"), ("_before", "Double-check step, before")):
+    for suffix, title in (
+        ("", "Double-check step"),
+        ("_before", "Double-check step, before"),
+        ("_e1", "Double-check step, E1's shape (10 environments, K = 10, width 128)"),
+    ):
         lines += _check_section(RESULTS / f"perf_double_check{suffix}.json", title)
     lines += _passes_section(RESULTS / "perf_train_step.json")
     lines += _evaluation_section(RESULTS / "perf_evaluation.json", "Evaluation")
@@ -228,14 +232,95 @@ def _evaluation_section(path: Path, title: str) -> list[str]:
     return lines
 
 
+def _load(name: str) -> dict[str, Any] | None:
+    path = RESULTS / name
+    return json.loads(path.read_text()) if path.exists() else None
+
+
+def _verdict(value: float, bound: float, at_most: bool) -> str:
+    return "met" if (value <= bound if at_most else value >= bound) else "**not met**"
+
+
 def _targets() -> list[str]:
-    return [
+    """Issue 22's targets, each read from the result files above, and what stands in
+    the way of the ones not met."""
+    lines = [
         "## Targets",
         "",
-        "Issue 22's targets (ratios in one run): Doctor's step ≤ 1.5× MTM's at width 512 /",
-        "batch 1024 and at width 128 / batch 64; ≥ 40% of the matmul floor at width 512 bf16,",
-        "≥ 25% at width 128; the N = 300 double check at width 512 ≥ 50% of its floor. The",
-        "tables above say where we stand (eager PyTorch, no torch.compile). The *before* tables",
-        "were measured on the same host in the same sitting, with the code named in them.",
+        "Issue 22's targets, read from the files above (eager PyTorch, no torch.compile):",
+        "",
+        "| target | measured | |",
+        "|---|---|---|",
+    ]
+    train, check, evaluation = (
+        _load("perf_train_step.json"),
+        _load("perf_double_check.json"),
+        _load("perf_evaluation.json"),
+    )
+    if train:
+        for r in train["doctor_over_mtm"]:
+            wanted = (r["preset"], r["precision"]) in (("paper", "bf16"), ("cpu", "fp32"))
+            if wanted:
+                lines.append(
+                    f"| Doctor step ≤ 1.5× MTM's ({r['preset']}, {r['task']}, {r['precision']}) "
+                    f"| {r['ratio']:.2f}× | {_verdict(r['ratio'], 1.5, True)} |"
+                )
+        for r in train["rows"]:
+            if r["method"] != "doctor":
+                continue
+            if (r["preset"], r["precision"]) == ("paper", "bf16"):
+                bound = 0.40
+            elif (r["preset"], r["precision"]) == ("cpu", "fp32"):
+                bound = 0.25
+            else:
+                continue
+            lines.append(
+                f"| Doctor step ≥ {bound:.0%} of its matmul floor ({r['preset']}, {r['task']}, "
+                f"width {r['width']}, {r['precision']}) | {r['fraction']:.0%} | "
+                f"{_verdict(r['fraction'], bound, False)} |"
+            )
+    if check:
+        for r in check["rows"]:
+            if r["width"] == 512 and r["num_candidates"] == 300:
+                lines.append(
+                    f"| double check N = 300, width 512 ({r['precision']}) ≥ 50% of its floor "
+                    f"| {r['fraction']:.0%} | {_verdict(r['fraction'], 0.5, False)} |"
+                )
+    if evaluation:
+        for r in evaluation["doctor_over_mtm"]:
+            lines.append(
+                f"| E1 evaluation, Doctor ≤ 3× MTM ({r['task']}, per env step) "
+                f"| {r['per_env_step']:.1f}× | {_verdict(r['per_env_step'], 3.0, True)} |"
+            )
+    lines += [
+        "",
+        "Resume stays bit-identical on the CPU and the value-head invariants hold: the tests",
+        "`test_train.py` (resume) and `test_model.py` (return token, future) run in CI.",
+        "",
+        "**What stands in the way**, pass by pass (the tables above):",
+        "",
+        "- *Doctor / MTM ≤ 1.5×.* Doctor's step computes more: MTM's reconstruction pass and",
+        "  its backward, plus the value pass (METHOD.md §4: returns removed, causal",
+        "  attention, through the whole transformer) with its backward, plus the EMA",
+        "  target's value pass. Its GFLOP per step are the *step FLOP ratio* column",
+        "  (≈ 2.2× MTM's), so at MTM's efficiency the step takes ≈ 2.2× as long; the",
+        "  measured ratio is at or below that. Reaching 1.5× would take a value head that",
+        "  reads the reconstruction pass (the `paper` design, which sees the return token)",
+        "  or no EMA target pass; both change the method.",
+        "- *Matmul-floor fraction at width 512 bf16.* This CPU multiplies bf16 matrices",
+        "  fast (the floor is a sixth of the fp32 one), so the step is dominated by what",
+        "  is not a matmul: autocast's casts between fp32 and bf16 (`copy_`), dropout's",
+        "  random masks (made 4× cheaper in draws, still the next item), GELU, LayerNorm",
+        "  and the element-wise backward. At fp32 the same step is at about half its floor.",
+        "- *Evaluation ≤ 3× MTM.* Acting costs Doctor N = 64 windows per environment and",
+        "  step where MTM runs one: 64× the model FLOPs. The double check runs them as one",
+        "  batch at about half of its matmul floor (*Double-check step, E1's shape*), so",
+        "  even at the floor acting would stay many times MTM's (its floor time over MTM's",
+        "  acting time per lockstep step, in the evaluation table). On a GPU the batch of",
+        "  E·N windows is small; on this CPU the target is out of reach at N = 64.",
+        "",
+        "The *before* tables were measured on the same host in the same sitting, with the",
+        "code named in them.",
         "",
     ]
+    return lines
