@@ -23,22 +23,30 @@ def _trainer(dataset: EpisodeDataset, run: Path, **overrides: object) -> Trainer
 
 
 def test_losses_fall(tiny_maze: EpisodeDataset, tmp_path: Path) -> None:
-    trainer = _trainer(
-        tiny_maze,
-        tmp_path / "run",
-        steps=150,
-        warmup_steps=5,
-        lr=1e-3,
-        batch_size=16,
-    )
-    losses = [trainer.train_step() for _ in range(150)]
+    """The reconstruction loss falls in every run; the TD loss, whose bootstrapped
+    targets move as q is learned, falls on average over three seeds (in one run of 150
+    steps it may rise for a while: seed 0 goes 0.0022 → 0.0029 → 0.0023)."""
+    first, last = [], []
+    for seed in range(3):
+        trainer = _trainer(
+            tiny_maze,
+            tmp_path / f"run{seed}",
+            steps=150,
+            warmup_steps=5,
+            lr=1e-3,
+            batch_size=16,
+            seed=seed,
+        )
+        losses = [trainer.train_step() for _ in range(150)]
 
-    def mean(key: str, part: list[dict[str, float]]) -> float:
-        return float(np.mean([x[key] for x in part]))
+        def mean(key: str, part: list[dict[str, float]]) -> float:
+            return float(np.mean([x[key] for x in part]))
 
-    assert mean("recon_action", losses[-10:]) < 0.85 * mean("recon_action", losses[:10])
-    assert mean("td", losses[-10:]) < mean("td", losses[:10])
-    assert all(np.isfinite(x["td"]) and np.isfinite(x["loss"]) for x in losses)
+        assert mean("recon_action", losses[-10:]) < 0.85 * mean("recon_action", losses[:10])
+        assert all(np.isfinite(x["td"]) and np.isfinite(x["loss"]) for x in losses)
+        first.append(mean("td", losses[:10]))
+        last.append(mean("td", losses[-10:]))
+    assert np.mean(last) < 0.75 * np.mean(first)
 
 
 @pytest.mark.parametrize("design", ["causal", "paper", "iql"])
