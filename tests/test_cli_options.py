@@ -11,7 +11,8 @@ import pytest
 from typer.testing import CliRunner
 
 from doctor_rl import cli
-from doctor_rl.cli import _AT_LEAST, app
+from doctor_rl.cli import app
+from doctor_rl.cli._common import _AT_LEAST
 from doctor_rl.double_check import DoubleCheckConfig
 
 

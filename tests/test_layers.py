@@ -103,3 +103,26 @@ def test_the_check_sees_an_upward_import(tmp_path: Path) -> None:
     assert _imports(probe) == {"doctor_rl.experiments.metrics"}
     assert _layer("doctor_rl.experiments.metrics") > _layer("doctor_rl.doctor")
     assert _layer("doctor_rl.data.behaviour") < _layer("doctor_rl.checkpoint")
+
+
+# Issue 24: no source file over ~400 lines. The ones still over it may not grow; split
+# them and lower (then remove) their entry here.
+MAX_LINES = 400
+STILL_OVER = {
+    "doctor_rl/double_check.py": 433,
+    "doctor_rl/finetune.py": 572,
+    "doctor_rl/experiments/benchmark.py": 731,
+    "doctor_rl/data/behaviour.py": 830,
+}
+
+
+def test_no_source_file_grows_past_the_size_limit() -> None:
+    too_long = []
+    for path in sorted((SRC / "doctor_rl").rglob("*.py")):
+        name = path.relative_to(SRC).as_posix()
+        lines = len(path.read_text().splitlines())
+        if lines > STILL_OVER.get(name, MAX_LINES):
+            too_long.append(f"{name}: {lines} lines (limit {STILL_OVER.get(name, MAX_LINES)})")
+    assert not too_long, "split these files:\n" + "\n".join(too_long)
+    stale = [name for name in STILL_OVER if not (SRC / name).is_file()]
+    assert not stale, f"remove from STILL_OVER (gone): {stale}"

@@ -1,0 +1,158 @@
+"""What every ``doctor-rl`` command shares: the Typer apps, the checks of numeric and
+text options, and the decorator that turns bad input into one line and exit 2."""
+
+from __future__ import annotations
+
+import math
+import shutil
+from collections.abc import Callable
+from functools import wraps
+from pathlib import Path
+from typing import Annotated, Any, TypeVar
+
+import typer
+
+from doctor_rl.data.validate import DatasetError
+
+app = typer.Typer(
+    help="Doctor: return-controllable offline RL (Double Check My Desired Return).",
+    no_args_is_help=True,
+    pretty_exceptions_enable=False,
+)
+data_app = typer.Typer(
+    help="Build, inspect, list and validate offline datasets.", no_args_is_help=True
+)
+app.add_typer(data_app, name="data")
+experiment_app = typer.Typer(help="The paper's experiments (E2–E6).", no_args_is_help=True)
+app.add_typer(experiment_app, name="experiment")
+baselines_app = typer.Typer(help="Baselines from other libraries (d3rlpy).", no_args_is_help=True)
+app.add_typer(baselines_app, name="baselines")
+
+F = TypeVar("F", bound=Callable[..., Any])
+
+EXIT_BAD_INPUT = 2
+# The double check's selection rules an evaluation may ask for (boltzmann is the
+# online explorer's, set by `finetune --explore`).
+EVAL_MODES = ("alignment", "max", "random", "offset")
+
+
+# Every command's numeric options, checked by name before the command runs (one rule
+# per name, whatever the command): counts are at least 1, seeds at least 0, and every
+# float is finite. Ranges that depend on the option (a discount in (0, 1], β ≥ 0, …)
+# are checked where the value is used (TrainConfig, DoubleCheckConfig).
+_AT_LEAST = {
+    "seed": 0,
+    "warmup": 0,
+    "updates_per_episode": 0,
+    **{
+        name: 1
+        for name in (
+            "steps",
+            "seeds",
+            "episodes",
+            "eval_episodes",
+            "num_candidates",
+            "eval_num_candidates",
+            "num_targets",
+            "threads",
+            "policy_steps",
+            "checkpoint_every",
+            "dataset_steps",
+            "env_steps",
+            "eval_every",
+            "td_steps",
+            "repeats",
+        )
+    },
+}
+
+
+# Text options that name a place or a thing: an empty one would silently mean the current
+# folder (``--out ""``) or the default dataset (``--dataset ""``).
+_NOT_EMPTY = ("out", "dataset", "task", "tasks", "methods", "run", "spec")
+
+
+def check_options(options: dict[str, Any]) -> None:
+    """Refuse, in one line naming the option, a count below its minimum, a float that is
+    NaN or infinite (``--target-return nan`` would run and write NaN into a JSON), or an
+    empty folder / dataset / task name."""
+    for name, value in options.items():
+        flag = "--" + name.replace("_", "-")
+        if isinstance(value, bool) or value is None:
+            continue
+        if isinstance(value, str) and name in _NOT_EMPTY and not value.strip():
+            raise ValueError(f"{flag} must not be empty")
+        if isinstance(value, float) and not math.isfinite(value):
+            raise ValueError(f"{flag} must be a finite number, got {value}")
+        least = _AT_LEAST.get(name)
+        if isinstance(value, int) and least is not None and value < least:
+            raise ValueError(f"{flag} must be at least {least}, got {value}")
+
+
+def _would_create(out: Any) -> Path | None:
+    """The outermost folder (or file) that ``--out`` names and that does not exist yet: what
+    a command refused part-way leaves behind, and so what it removes."""
+    if not isinstance(out, str):
+        return None
+    path = Path(out).absolute()
+    if path.exists():
+        return None
+    while not path.parent.exists():
+        path = path.parent
+    return path
+
+
+def _remove(path: Path) -> None:
+    """Remove what a refused command created, unless it holds trained work (a checkpoint,
+    a benchmark cell): a sweep sharing a new folder with this one may have written it."""
+    if path.is_dir() and (
+        next(path.rglob("LATEST"), None) is not None
+        or next(path.rglob("cells/*.json"), None) is not None
+    ):
+        return
+    if path.is_dir() and not path.is_symlink():
+        shutil.rmtree(path, ignore_errors=True)
+    elif path.exists() or path.is_symlink():
+        path.unlink(missing_ok=True)
+
+
+def _clean_errors(func: F) -> F:
+    """Turn the errors a user can cause into one line on stderr and exit status 2."""
+
+    @wraps(func)
+    def wrapper(*args: Any, **kwargs: Any) -> Any:
+        created = None
+        try:
+            check_options(kwargs)
+            created = _would_create(kwargs.get("out"))
+            return func(*args, **kwargs)
+        except DatasetError as exc:
+            typer.echo(f"error: {exc}", err=True)
+        except (OSError, NotImplementedError, ValueError) as exc:
+            # OSError: what the file system refuses (a name too long, no permission, no space).
+            typer.echo(f"error: {exc}", err=True)
+        except KeyError as exc:
+            typer.echo(f"error: {exc.args[0] if exc.args else exc}", err=True)
+        if created is not None:
+            _remove(created)
+        raise typer.Exit(EXIT_BAD_INPUT)
+
+    return wrapper  # type: ignore[return-value]
+
+
+SpecArg = Annotated[
+    str,
+    typer.Argument(help="A task name (e.g. maze2d-umaze), a Minari dataset id, or an HDF5 path."),
+]
+TaskOpt = Annotated[
+    str | None,
+    typer.Option(
+        help="Validate against this task's environment sizes (default: the task named by SPEC)."
+    ),
+]
+
+ThreadsOpt = Annotated[int | None, typer.Option(help="torch threads.")]
+
+
+def _floats(text: str | None) -> list[float] | None:
+    return None if text is None else [float(v) for v in text.split(",") if v.strip()]

@@ -1,0 +1,127 @@
+"""``doctor-rl benchmark`` and ``report`` (E1), ``baselines setup-d3rlpy``, ``tasks``."""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+from typing import Annotated, Any
+
+import typer
+
+from doctor_rl.cli._common import (
+    ThreadsOpt,
+    _clean_errors,
+    app,
+    baselines_app,
+)
+
+
+@app.command("benchmark")
+@_clean_errors
+def benchmark_command(
+    tasks: Annotated[str, typer.Option(help="Comma-separated task names.")] = "maze2d-umaze",
+    methods: Annotated[
+        str, typer.Option(help="Comma-separated: doctor,mtm,dt,iql,cql,td3bc,bc.")
+    ] = "doctor,mtm,dt",
+    seeds: Annotated[int, typer.Option(help="Seeds 0..S-1 per (task, method).")] = 3,
+    preset_name: Annotated[str, typer.Option("--preset")] = "cpu",
+    out: Annotated[str, typer.Option(help="Output folder (cells, runs, table).")] = "results/bench",
+    episodes: Annotated[int, typer.Option(help="Evaluation episodes per checkpoint.")] = 10,
+    num_candidates: Annotated[int, typer.Option(help="Doctor's N at evaluation.")] = 64,
+    steps: Annotated[int | None, typer.Option(help="Override the preset's step count.")] = None,
+    executor: Annotated[str, typer.Option(help="local (sequential) or ray.")] = "local",
+    address: Annotated[
+        str | None, typer.Option(help="Ray cluster address (default: start a local one).")
+    ] = None,
+    threads: ThreadsOpt = None,
+    device: Annotated[str | None, typer.Option(help="torch device of the cells.")] = None,
+    quiet: Annotated[bool, typer.Option("--quiet")] = False,
+    dry_run: Annotated[
+        bool, typer.Option("--dry-run", help="List the cells and where each stands; run none.")
+    ] = False,
+) -> None:
+    """Train and evaluate every (task, method, seed) cell; write cells/*.json and the table."""
+
+    from doctor_rl.experiments.benchmark import cell_state, format_table, plan_cells, run_benchmark
+
+    overrides: dict[str, Any] = {}
+    for key, value in (("steps", steps), ("threads", threads), ("device", device)):
+        if value is not None:
+            overrides[key] = value
+    if executor not in ("local", "ray"):
+        raise ValueError(f"--executor must be local or ray, got {executor!r}")
+    task_list = [t.strip() for t in tasks.split(",") if t.strip()]
+    method_list = [m.strip() for m in methods.split(",") if m.strip()]
+    if dry_run:
+        cells = plan_cells(
+            task_list,
+            method_list,
+            list(range(seeds)),
+            preset=preset_name,
+            episodes=episodes,
+            num_candidates=num_candidates,
+            overrides=overrides,
+        )
+        states = [cell_state(cell, Path(out)) for cell in cells]
+        for index, (cell, state) in enumerate(zip(cells, states, strict=True)):
+            typer.echo(f"[{index + 1}/{len(cells)}] {cell.name}: {state}")
+        done = states.count("done")
+        typer.echo(f"{done} of {len(cells)} cells done, {len(cells) - done} to run")
+        return
+    summary = run_benchmark(
+        task_list,
+        method_list,
+        list(range(seeds)),
+        Path(out),
+        preset_name=preset_name,
+        episodes=episodes,
+        num_candidates=num_candidates,
+        executor=executor,  # type: ignore[arg-type]
+        address=address,
+        progress=not quiet,
+        command="doctor-rl " + " ".join(sys.argv[1:]),
+        **overrides,
+    )
+    typer.echo(format_table(summary))
+
+
+@app.command("report")
+@_clean_errors
+def report_command(
+    out: Annotated[str, typer.Argument(help="A benchmark output folder.")],
+) -> None:
+    """Rebuild benchmark.md / benchmark.json from a benchmark folder's cell JSONs."""
+
+    from doctor_rl.experiments.benchmark import format_table, report
+
+    typer.echo(format_table(report(Path(out))))
+
+
+@baselines_app.command("setup-d3rlpy")
+@_clean_errors
+def setup_d3rlpy(
+    path: Annotated[
+        str | None, typer.Option(help="Where to create the venv (default ~/.cache/doctor-rl).")
+    ] = None,
+) -> None:
+    """Create d3rlpy's own virtual environment (it pins gymnasium 1.0, we need ≥ 1.2)."""
+
+    from doctor_rl.baselines.d3rlpy_adapter import DEFAULT_VENV, setup_venv
+
+    python = setup_venv(Path(path) if path else DEFAULT_VENV)
+    typer.echo(f"d3rlpy environment ready: {python}")
+    if path:
+        typer.echo(f"use it with: export DOCTOR_RL_D3RLPY_PYTHON={python}")
+
+
+@app.command("tasks")
+def list_tasks() -> None:
+    """The task registry: environments, episode lengths and reference scores."""
+    from doctor_rl.tasks import TASKS
+
+    for name, task in TASKS.items():
+        ref = task.reference()
+        typer.echo(
+            f"{name:<26} {task.env_id:<24} T={task.max_episode_steps:<5} "
+            f"ref[{task.default_reference}] {ref.min_score:.2f} .. {ref.max_score:.2f}"
+        )
