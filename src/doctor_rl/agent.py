@@ -7,18 +7,18 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from torch import nn
 
-from doctor_rl.baselines.dt import BatchedDTPolicy, DecisionTransformer
 from doctor_rl.checkpoint import latest_checkpoint, load_weights
 from doctor_rl.config import TrainConfig
 from doctor_rl.devices import torch_device
-from doctor_rl.doctor import Doctor, Normalization
+from doctor_rl.doctor import Normalization
 from doctor_rl.double_check import (
-    BatchedDoctorPolicy,
     DoctorPolicy,
     DoubleCheckConfig,
     ReturnConditionedHistory,
 )
+from doctor_rl.methods import get_method
 from doctor_rl.run_folder import check_run_task, read_dataset_record
 from doctor_rl.tasks import Task, get_task
 from doctor_rl.train import build_model
@@ -31,7 +31,7 @@ class Agent:
         checkpoint: Path,
         config: TrainConfig,
         normalization: Normalization,
-        model: Doctor | DecisionTransformer,
+        model: nn.Module,
         dataset_record: dict[str, Any],
     ):
         self.run_dir = run_dir
@@ -86,16 +86,12 @@ class Agent:
         double_check: DoubleCheckConfig | None = None,
         seed: int = 0,
     ) -> ReturnConditionedHistory:
-        """The method's policy for E environments: Doctor's double check; MTM's single
-        return token (the double check with N = 1); DT's own evaluation."""
+        """The method's policy for E environments (:meth:`doctor_rl.methods.Method.policy`):
+        Doctor's double check; MTM's single return token (the double check with N = 1);
+        DT's own evaluation."""
         targets = np.asarray(target_returns, dtype=np.float64)
-        if isinstance(self.model, DecisionTransformer):
-            return BatchedDTPolicy(self.model, self.normalization, self.config.discount, targets)
-        config = double_check or DoubleCheckConfig()
-        if self.config.method == "mtm":
-            config = replace(config, num_candidates=1, values=False)
-        return BatchedDoctorPolicy(
-            self.model, self.normalization, self.config.discount, targets, config, seed
+        return get_method(self.config.method).policy(
+            self.model, self.normalization, self.config, targets, double_check, seed
         )
 
     def policy(

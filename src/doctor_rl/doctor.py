@@ -182,11 +182,12 @@ def joint_loss(
     visible: Tensor,
     config: TrainConfig,
     expectile: float,
+    td: bool = True,
 ) -> dict[str, Tensor]:
     """Eq. 6 on one batch: reconstruction (Eq. 4, MSE on normalised tokens, equal weight
     per modality) plus the TD loss (Eq. 5). The reconstruction counts every valid token,
     visible or masked, as MTM's ``forward_loss`` does (``recon_loss="masked"``: only the
-    masked ones)."""
+    masked ones). ``td=False``: the reconstruction alone (MTM)."""
     returns, states = batch["returns_to_go"], batch["states"]
     actions, timesteps, mask = batch["actions"], batch["timesteps"], batch["mask"]
     recon = doctor.transformer(returns, states, actions, timesteps, visible)
@@ -201,7 +202,7 @@ def joint_loss(
         "recon_state": _masked_mse(recon["states"], states, valid * counted[:, 1]),
         "recon_action": _masked_mse(recon["actions"], actions, valid * counted[:, 2]),
     }
-    if config.method == "mtm":  # MTM: the same model and loss, without the TD term
+    if not td:  # MTM: the same model and loss, without the TD term
         zero = torch.zeros((), device=states.device)
         losses["td"], losses["q_mean"] = zero, zero
         losses["loss"] = losses["recon_return"] + losses["recon_state"] + losses["recon_action"]
@@ -214,7 +215,7 @@ def joint_loss(
             else None
         )
         target_latents = target.value_inputs(target_recon, states, actions, timesteps)
-    td = td_loss(
+    temporal = td_loss(
         doctor.value_head,
         target.value_head,
         latents,
@@ -228,8 +229,8 @@ def joint_loss(
         floor=returns if config.value_mc_floor else None,
         steps=config.td_steps,
     )
-    losses["td"] = td["td"]
-    losses["q_mean"] = td["q_mean"].detach()
+    losses["td"] = temporal["td"]
+    losses["q_mean"] = temporal["q_mean"].detach()
     losses["loss"] = (
         losses["recon_return"]
         + losses["recon_state"]

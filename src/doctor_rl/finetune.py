@@ -46,6 +46,7 @@ from doctor_rl.double_check import DoubleCheckConfig
 from doctor_rl.envs import make_env
 from doctor_rl.evaluate import evaluate
 from doctor_rl.files import write_json
+from doctor_rl.methods import get_method
 from doctor_rl.provenance import code_version, package_versions
 from doctor_rl.train import Trainer, learning_rate, truncate_csv
 
@@ -220,7 +221,7 @@ class FineTuner:
         self.progress = progress
         self.offline = Agent.load(offline_run)
         offline_config = self.offline.config
-        if offline_config.method != "doctor":
+        if not get_method(offline_config.method).value_head:
             raise ValueError(
                 f"{offline_run} is a {offline_config.method} run: fine-tuning explores with "
                 "Doctor's double check and needs its value head (train with --method doctor)"

@@ -8,7 +8,6 @@ logs to ``metrics.csv`` (and TensorBoard if asked), checkpoints every
 
 from __future__ import annotations
 
-import copy
 import csv
 import math
 import time
@@ -17,8 +16,8 @@ from typing import Any
 
 import numpy as np
 import torch
+from torch import nn
 
-from doctor_rl.baselines.dt import DecisionTransformer, dt_loss
 from doctor_rl.checkpoint import (
     latest_checkpoint,
     load_checkpoint,
@@ -29,8 +28,9 @@ from doctor_rl.config import TrainConfig
 from doctor_rl.data.dataset import EpisodeDataset
 from doctor_rl.data.sampler import WindowSampler
 from doctor_rl.devices import torch_device
-from doctor_rl.doctor import Doctor, Normalization, ema_update, joint_loss, value_calibration
+from doctor_rl.doctor import Doctor, Normalization, value_calibration
 from doctor_rl.files import write_json
+from doctor_rl.methods import get_method
 from doctor_rl.model import sample_training_mask
 from doctor_rl.provenance import code_version, package_versions
 from doctor_rl.records import RecordError
@@ -51,45 +51,10 @@ def learning_rate(config: TrainConfig, step: int) -> float:
 
 def build_model(
     config: TrainConfig, obs_dim: int, act_dim: int, context: int
-) -> tuple[Doctor | DecisionTransformer, Doctor | None, dict[str, torch.optim.Optimizer]]:
-    """The method's network, its EMA target (Doctor only) and its optimizers."""
-    if config.method == "dt":
-        dt = DecisionTransformer(obs_dim, act_dim, context, config.model)
-        optimizer = torch.optim.AdamW(
-            dt.parameters(),
-            lr=config.lr,
-            betas=config.betas,
-            weight_decay=config.weight_decay,
-            fused=_fused(config),
-        )
-        return dt, None, {"transformer": optimizer}
-    doctor = Doctor(obs_dim, act_dim, context, config.model, config.value_design)
-    # The EMA target only ever runs under no_grad for the bootstrap: eval mode, so that
-    # pass draws no dropout (noisy TD targets, and a third of the step's cost at width 512).
-    target = copy.deepcopy(doctor).requires_grad_(False).eval()
-    optimizers: dict[str, torch.optim.Optimizer] = {
-        "transformer": torch.optim.AdamW(
-            doctor.transformer.parameters(),
-            lr=config.lr,
-            betas=config.betas,
-            weight_decay=config.weight_decay,
-            fused=_fused(config),
-        ),
-        "value_head": torch.optim.Adam(
-            doctor.value_head.parameters(),
-            lr=config.value_lr,
-            weight_decay=config.value_weight_decay,
-            fused=_fused(config),
-        ),
-    }
-    return doctor, target, optimizers
-
-
-def _fused(config: TrainConfig) -> bool:
-    """One fused kernel per optimizer step instead of a loop over the tensors (CPU and
-    CUDA: 36 → 10 ms at width 512). The update is Adam's either way; only the order of
-    floating-point operations differs, and it is deterministic, so resume stays exact."""
-    return torch.device(config.device).type in ("cpu", "cuda")
+) -> tuple[nn.Module, nn.Module | None, dict[str, torch.optim.Optimizer]]:
+    """The method's network, its EMA target (or None) and its optimizers
+    (:meth:`doctor_rl.methods.Method.build`)."""
+    return get_method(config.method).build(config, obs_dim, act_dim, context)
 
 
 def batch_to_tensors(
@@ -164,6 +129,7 @@ class Trainer:
         )
         self.mask_rng = np.random.default_rng([config.seed, 1])
         self.device = torch_device(config.device, "config.device")
+        self.method = get_method(config.method)
         self.model, self.target, self.optimizers = build_model(
             config, dataset.obs_dim, dataset.act_dim, self.context
         )
@@ -267,20 +233,16 @@ class Trainer:
         ).to(self.device)
         self.model.train()
         with torch.autocast(self.device.type, dtype=torch.bfloat16, enabled=config.bf16):
-            if isinstance(self.model, Doctor):
-                assert self.target is not None
-                losses = joint_loss(self.model, self.target, batch, visible, config, self.expectile)
-            else:
-                losses = dt_loss(self.model, batch)
+            losses = self.method.loss(
+                self.model, self.target, batch, visible, config, self.expectile
+            )
         for optimizer in self.optimizers.values():
             optimizer.zero_grad(set_to_none=True)
         losses["loss"].backward()  # type: ignore[no-untyped-call]
         torch.nn.utils.clip_grad_norm_(self.model.parameters(), config.grad_clip, foreach=True)
         for optimizer in self.optimizers.values():
             optimizer.step()
-        if self.target is not None and config.method == "doctor":
-            assert isinstance(self.model, Doctor)
-            ema_update(self.target, self.model, config.target_ema)
+        self.method.after_step(self.model, self.target, config)
         self.step += 1
         return {key: float(value.detach()) for key, value in losses.items()} | {"lr": lr}
 
@@ -350,8 +312,9 @@ class Trainer:
     def value_check(self, windows: int = 2048) -> dict[str, float]:
         """:func:`value_calibration` on ``windows`` windows drawn by a sampler of their
         own (the training sampler's RNG is not touched, so resume stays exact)."""
-        if not isinstance(self.model, Doctor) or self.config.method != "doctor":
+        if not self.method.value_head:
             return {}
+        assert isinstance(self.model, Doctor)
         sampler = WindowSampler(
             self.dataset,
             self.context,

@@ -99,11 +99,12 @@ def experiment_alignment(
     """E2 (and E3 with --remove-top, E4 with --num-candidates): achieved vs target return."""
 
     from doctor_rl.experiments.alignment import format_report, run_alignment
+    from doctor_rl.methods import METHODS
 
     method_list = [m.strip() for m in methods.split(",") if m.strip()]
     for method in method_list:
-        if method not in ("doctor", "dt", "mtm"):
-            raise ValueError(f"unknown method '{method}' (doctor, dt, mtm)")
+        if method not in METHODS:
+            raise ValueError(f"unknown method '{method}' ({', '.join(METHODS)})")
     overrides: dict[str, Any] = {} if steps is None else {"steps": steps}
     if value_end is not None:
         if value_end not in ("episode", "termination"):

@@ -94,8 +94,10 @@ def train(
             if value is not None:
                 overrides[key] = value
         method = method or "doctor"
-        if method not in ("doctor", "mtm", "dt"):
-            raise ValueError(f"--method must be doctor, mtm or dt, got {method}")
+        from doctor_rl.methods import METHODS
+
+        if method not in METHODS:
+            raise ValueError(f"--method must be one of {', '.join(METHODS)}, got {method}")
         config = preset(
             preset_name or "cpu",
             task=task or "maze2d-umaze",

@@ -29,6 +29,7 @@ import numpy as np
 from doctor_rl.config import CandidateHistory, Method, SelectionMode, preset
 from doctor_rl.experiments.metrics import alignment_metrics
 from doctor_rl.files import write_json
+from doctor_rl.methods import get_method
 from doctor_rl.provenance import code_version
 from doctor_rl.train import train_or_reuse
 
@@ -78,7 +79,7 @@ def run_alignment(
             else np.linspace(data_min, target_max_factor * data_max, num_targets).tolist()
         )
         for method in methods:
-            for n in num_candidates if method == "doctor" else [1]:
+            for n in num_candidates if get_method(method).value_head else [1]:
                 per_seed = []
                 value_checks: list[dict[str, float]] = []
                 for seed in seeds:

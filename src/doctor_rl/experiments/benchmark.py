@@ -152,7 +152,9 @@ def _finished(cell: Cell, out: Path) -> dict[str, Any] | None:
     if not path.exists():
         return None
     finished: dict[str, Any] = json.loads(path.read_text())
-    ours = cell.method in ("doctor", "mtm")
+    from doctor_rl.methods import METHODS
+
+    ours = cell.method in METHODS and METHODS[cell.method].double_check
     if ours and finished.get("double_check") != _double_check(cell).to_dict():
         return None
     return finished
@@ -221,8 +223,9 @@ def _train_and_evaluate(cell: Cell, out: Path, progress: bool) -> dict[str, Any]
     from doctor_rl.agent import load
     from doctor_rl.baselines.d3rlpy_adapter import D3RLPY_METHODS, D3rlpyAgent
     from doctor_rl.evaluate import EvaluatedAgent, evaluate
+    from doctor_rl.methods import METHODS
 
-    ours_evaluated = cell.method in ("doctor", "mtm")  # evaluated by our double check
+    ours_evaluated = cell.method in METHODS and METHODS[cell.method].double_check  # Doctor, MTM
     check = _double_check(cell)
     path = out / "cells" / f"{cell.name}.json"
     finished = _finished(cell, out)  # again: another process may have finished it

@@ -30,6 +30,7 @@ from doctor_rl.data.dataset import Episode, EpisodeDataset
 from doctor_rl.double_check import DoubleCheckConfig
 from doctor_rl.experiments.benchmark import machine
 from doctor_rl.files import write_json, write_text_atomic
+from doctor_rl.methods import METHODS, get_method
 from doctor_rl.provenance import code_version, package_versions
 from doctor_rl.tasks import get_task
 
@@ -98,7 +99,7 @@ def run_compute(
     data = synthetic_dataset(task)
     rows: list[dict[str, Any]] = []
     out.mkdir(parents=True, exist_ok=True)
-    for method in ("doctor", "mtm", "dt"):
+    for method in METHODS:
         base = method_config(preset_name, task, method)
         for batch in dict.fromkeys([*batch_sizes, base.batch_size]):
             config = dataclasses.replace(base, batch_size=batch, device=device)
@@ -108,7 +109,7 @@ def run_compute(
         model = trainer.model.eval()
         agent = Agent(out, Path("-"), config, trainer.normalization, model, {})
         obs = np.zeros((1, data.obs_dim), dtype=np.float32)
-        for n in num_candidates if method == "doctor" else [1]:
+        for n in num_candidates if get_method(method).value_head else [1]:
             policy = agent.batched_policy(np.array([1.0]), DoubleCheckConfig(num_candidates=n))
             for _ in range(config.resolved_context()):  # a full window, as mid-episode
                 policy.act(obs)
@@ -119,7 +120,7 @@ def run_compute(
                 policy.observe(np.zeros(1))
 
             timing = _timed(step, repeats * 5, warmup)
-            label = f"N = {n}" if method == "doctor" else "–"
+            label = f"N = {n}" if get_method(method).value_head else "–"
             rows.append({"method": method, "what": "inference step", "candidates": label, **timing})
     reference = method_config(preset_name, task, "doctor")
     summary = {

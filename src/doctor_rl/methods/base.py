@@ -1,0 +1,86 @@
+"""What a method is to the rest of doctor-rl: it builds its networks and optimizers, says
+what one training step minimises and what runs after it, and makes the policy that acts
+for E environments. The trainer, the agent, evaluation, fine-tuning and the experiments
+ask the registry (:mod:`doctor_rl.methods`) instead of comparing method names."""
+
+from __future__ import annotations
+
+from abc import ABC, abstractmethod
+from typing import Any, ClassVar
+
+import numpy as np
+import torch
+from torch import Tensor, nn
+
+from doctor_rl.config import TrainConfig
+from doctor_rl.doctor import Normalization
+from doctor_rl.double_check import ReturnConditionedHistory
+
+Optimizers = dict[str, torch.optim.Optimizer]
+
+
+def fused(config: TrainConfig) -> bool:
+    """One fused kernel per optimizer step instead of a loop over the tensors (CPU and
+    CUDA: 36 → 10 ms at width 512). The update is Adam's either way; only the order of
+    floating-point operations differs, and it is deterministic, so resume stays exact."""
+    return torch.device(config.device).type in ("cpu", "cuda")
+
+
+def adamw(parameters: Any, config: TrainConfig) -> torch.optim.AdamW:
+    """The transformer's optimizer: AdamW at the config's rate, betas and weight decay."""
+    return torch.optim.AdamW(
+        parameters,
+        lr=config.lr,
+        betas=config.betas,
+        weight_decay=config.weight_decay,
+        fused=fused(config),
+    )
+
+
+class Method(ABC):
+    """One training method. Subclasses are registered by name in
+    :data:`doctor_rl.methods.METHODS`."""
+
+    name: ClassVar[str]
+    # A TD value head: q of candidate actions, the double check's choice, fine-tuning.
+    value_head: ClassVar[bool] = False
+    # Acts through the double check (BatchedDoctorPolicy; N = 1 without a value head), so
+    # its evaluations record a DoubleCheckConfig.
+    double_check: ClassVar[bool] = False
+
+    @abstractmethod
+    def build(
+        self, config: TrainConfig, obs_dim: int, act_dim: int, context: int
+    ) -> tuple[nn.Module, nn.Module | None, Optimizers]:
+        """The network, its EMA target (or None) and its optimizers by name (the names
+        are the checkpoint's)."""
+
+    @abstractmethod
+    def loss(
+        self,
+        model: nn.Module,
+        target: nn.Module | None,
+        batch: dict[str, Tensor],
+        visible: Tensor,
+        config: TrainConfig,
+        expectile: float,
+    ) -> dict[str, Tensor]:
+        """The losses of one batch; ``"loss"`` is minimised, the others are logged
+        (``METRICS`` of :mod:`doctor_rl.train`)."""
+
+    def after_step(  # noqa: B027  (a hook: most methods do nothing here)
+        self, model: nn.Module, target: nn.Module | None, config: TrainConfig
+    ) -> None:
+        """What follows each optimizer step (Doctor: the EMA update of its target)."""
+
+    @abstractmethod
+    def policy(
+        self,
+        model: nn.Module,
+        normalization: Normalization,
+        config: TrainConfig,
+        target_returns: np.ndarray,
+        double_check: Any,
+        seed: int,
+    ) -> ReturnConditionedHistory:
+        """The policy for E environments asking for ``target_returns``."""

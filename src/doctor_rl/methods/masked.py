@@ -1,0 +1,94 @@
+"""Doctor (the masked model and its TD value head, paper Eq. 6) and MTM (the same model
+and reconstruction loss, no TD term, acting with its single return token)."""
+
+from __future__ import annotations
+
+import copy
+from dataclasses import replace
+from typing import Any, ClassVar
+
+import numpy as np
+import torch
+from torch import Tensor, nn
+
+from doctor_rl.config import TrainConfig
+from doctor_rl.doctor import Doctor, Normalization, ema_update, joint_loss
+from doctor_rl.double_check import BatchedDoctorPolicy, DoubleCheckConfig
+from doctor_rl.methods.base import Method, Optimizers, adamw, fused
+
+
+class DoctorMethod(Method):
+    name: ClassVar[str] = "doctor"
+    value_head: ClassVar[bool] = True
+    double_check: ClassVar[bool] = True
+    td: ClassVar[bool] = True  # the TD term of Eq. 6
+
+    def build(
+        self, config: TrainConfig, obs_dim: int, act_dim: int, context: int
+    ) -> tuple[nn.Module, nn.Module | None, Optimizers]:
+        doctor = Doctor(obs_dim, act_dim, context, config.model, config.value_design)
+        # The EMA target only ever runs under no_grad for the bootstrap: eval mode, so
+        # that pass draws no dropout (noisy TD targets, and a third of the step's cost at
+        # width 512).
+        target = copy.deepcopy(doctor).requires_grad_(False).eval()
+        optimizers: Optimizers = {
+            "transformer": adamw(doctor.transformer.parameters(), config),
+            "value_head": torch.optim.Adam(
+                doctor.value_head.parameters(),
+                lr=config.value_lr,
+                weight_decay=config.value_weight_decay,
+                fused=fused(config),
+            ),
+        }
+        return doctor, target, optimizers
+
+    def loss(
+        self,
+        model: nn.Module,
+        target: nn.Module | None,
+        batch: dict[str, Tensor],
+        visible: Tensor,
+        config: TrainConfig,
+        expectile: float,
+    ) -> dict[str, Tensor]:
+        assert isinstance(model, Doctor) and isinstance(target, Doctor)
+        return joint_loss(model, target, batch, visible, config, expectile, td=self.td)
+
+    def after_step(self, model: nn.Module, target: nn.Module | None, config: TrainConfig) -> None:
+        assert isinstance(model, Doctor) and isinstance(target, Doctor)
+        ema_update(target, model, config.target_ema)
+
+    def policy(
+        self,
+        model: nn.Module,
+        normalization: Normalization,
+        config: TrainConfig,
+        target_returns: np.ndarray,
+        double_check: Any,
+        seed: int,
+    ) -> BatchedDoctorPolicy:
+        assert isinstance(model, Doctor)
+        check = self.double_check_config(double_check or DoubleCheckConfig())
+        return BatchedDoctorPolicy(
+            model, normalization, config.discount, target_returns, check, seed
+        )
+
+    def double_check_config(self, config: DoubleCheckConfig) -> DoubleCheckConfig:
+        return config
+
+
+class MTMMethod(DoctorMethod):
+    """MTM (Wu et al. 2023): Doctor's network and reconstruction loss without the TD term;
+    it acts on the return token it is given (the double check with N = 1, no values). It
+    keeps Doctor's value head, EMA target and their optimizer state in its checkpoints
+    (unused), so its runs load as they always have."""
+
+    name: ClassVar[str] = "mtm"
+    value_head: ClassVar[bool] = False
+    td: ClassVar[bool] = False
+
+    def after_step(self, model: nn.Module, target: nn.Module | None, config: TrainConfig) -> None:
+        """No EMA: the target is never read."""
+
+    def double_check_config(self, config: DoubleCheckConfig) -> DoubleCheckConfig:
+        return replace(config, num_candidates=1, values=False)
