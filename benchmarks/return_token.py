@@ -6,7 +6,7 @@
 For each run (trained with its own γ) and each target (a multiple of the data's best
 return, in the run's token units), plays ``--episodes`` whole episodes twice: with the
 token kept in ``[min, max(max, R_0)]`` of the training data's return-to-go (the
-default, ``double_check.return_token_bounds``) and with the bound switched off (what
+default, ``history.return_token_bounds``) and with the bound switched off (what
 versions before 0.2 did). Records, per run and variant, the scaled token's range over
 every step, the share of steps whose token lies outside that range, and the achieved
 return per target (the same seeds in both variants, so the difference is the bound's).
@@ -24,9 +24,10 @@ import numpy as np
 
 import doctor_rl
 from _diag import write_run_result
-from doctor_rl.double_check import DoubleCheckConfig, return_token_bounds
+from doctor_rl.double_check import DoubleCheckConfig
 from doctor_rl.evaluate import evaluate_targets
 from doctor_rl.files import write_text_atomic
+from doctor_rl.history import return_token_bounds
 
 
 class _TokenRecorder:

@@ -29,9 +29,10 @@ import numpy as np
 from scipy.stats import spearmanr
 
 import doctor_rl
-from doctor_rl.double_check import DoubleCheckConfig, ReturnConditionedHistory
+from doctor_rl.double_check import DoubleCheckConfig
 from doctor_rl.envs import make_env
 from doctor_rl.files import write_json
+from doctor_rl.history import ReturnConditionedHistory
 from doctor_rl.provenance import code_version
 
 

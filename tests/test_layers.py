@@ -41,6 +41,7 @@ LAYERS: list[tuple[str, set[str]]] = [
     (
         "methods",
         {
+            "doctor_rl.history",
             "doctor_rl.double_check",
             "doctor_rl.baselines",
             "doctor_rl.methods",
@@ -111,7 +112,6 @@ def test_the_check_sees_an_upward_import(tmp_path: Path) -> None:
 # them and lower (then remove) their entry here.
 MAX_LINES = 400
 STILL_OVER = {
-    "doctor_rl/double_check.py": 433,
     "doctor_rl/finetune.py": 573,
     "doctor_rl/experiments/benchmark.py": 734,
     "doctor_rl/data/behaviour.py": 830,

@@ -16,8 +16,8 @@ from doctor_rl.doctor import Normalization
 from doctor_rl.double_check import (
     DoctorPolicy,
     DoubleCheckConfig,
-    ReturnConditionedHistory,
 )
+from doctor_rl.history import ReturnConditionedHistory
 from doctor_rl.methods import get_method
 from doctor_rl.run_folder import check_run_task, read_dataset_record
 from doctor_rl.tasks import Task, get_task

@@ -21,10 +21,10 @@ from doctor_rl.doctor import Normalization
 from doctor_rl.double_check import (
     BatchedDoctorPolicy,
     DoubleCheckConfig,
-    ReturnConditionedHistory,
 )
 from doctor_rl.envs import make_env
 from doctor_rl.files import write_json
+from doctor_rl.history import ReturnConditionedHistory
 from doctor_rl.provenance import code_version
 from doctor_rl.tasks import LOCAL_LABEL, Task
 

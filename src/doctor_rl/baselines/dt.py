@@ -15,7 +15,7 @@ from torch import Tensor, nn
 
 from doctor_rl.config import ModelConfig
 from doctor_rl.doctor import Normalization
-from doctor_rl.double_check import ReturnConditionedHistory
+from doctor_rl.history import ReturnConditionedHistory
 from doctor_rl.model import NUM_MODALITIES, STATE, run_blocks, transformer_blocks
 
 

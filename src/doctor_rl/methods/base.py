@@ -14,7 +14,7 @@ from torch import Tensor, nn
 
 from doctor_rl.config import TrainConfig
 from doctor_rl.doctor import Normalization
-from doctor_rl.double_check import ReturnConditionedHistory
+from doctor_rl.history import ReturnConditionedHistory
 
 Optimizers = dict[str, torch.optim.Optimizer]
 

@@ -1,0 +1,121 @@
+"""What every return-conditioned policy here (DT, MTM, Doctor) keeps for E environments
+stepped in lockstep: the last K steps, the window built from them, and the return token,
+updated and kept in the range the model was trained on (docs/method.md, "The return
+token")."""
+
+from __future__ import annotations
+
+import numpy as np
+import torch
+
+from doctor_rl.doctor import Normalization
+
+
+def return_token_bounds(
+    normalization: Normalization, target_returns: np.ndarray
+) -> tuple[np.ndarray, np.ndarray] | None:
+    """Per environment, the range the return token is kept in (return units):
+    ``[min, max(max, R_0)]`` of the training data's return-to-go, so a beyond-support
+    target stays as asked; None for a run that did not record the range (before 0.2)."""
+    low, high = normalization.return_token_min, normalization.return_token_max
+    if low is None or high is None:
+        return None
+    targets = np.asarray(target_returns, dtype=np.float64)
+    return np.full(targets.shape, low), np.maximum(targets, high)
+
+
+class ReturnConditionedHistory:
+    """What every return-conditioned policy here keeps for E environments stepped in
+    lockstep: the last K states, actions and target returns, the window built from
+    them (current step at position ``p = min(t, K − 1)``), and the target update
+    ``R ← (R − r) / γ`` (DT's ``R − r`` when γ = 1), kept inside
+    :func:`return_token_bounds` — the same token for DT, MTM and Doctor.
+
+    Why the bound: the token must stay in the range the model was trained on for a
+    whole episode. Without it, an agent that earns more than asked drives the token
+    below anything in the data (γ = 1), and with γ < 1 every error is multiplied by
+    1/γ per step (×23,000 over 1000 steps at 0.99). Setting ``token_bounds = None``
+    turns it off (the control of ``benchmarks/return_token.py``)."""
+
+    def __init__(
+        self,
+        obs_dim: int,
+        act_dim: int,
+        context: int,
+        normalization: Normalization,
+        discount: float,
+        target_returns: np.ndarray,
+    ):
+        self.obs_dim, self.act_dim, self.context = obs_dim, act_dim, context
+        self.norm = normalization
+        self.discount = discount
+        self.num_envs = int(np.asarray(target_returns).shape[0])
+        self.initial_targets = np.asarray(target_returns, dtype=np.float64).copy()
+        self.token_bounds = return_token_bounds(normalization, self.initial_targets)
+        self.reset()
+
+    def reset(self) -> None:
+        self.t = 0
+        self.states: list[np.ndarray] = []
+        self.actions: list[np.ndarray] = []
+        self.targets: list[np.ndarray] = [self.initial_targets.copy()]
+        self.last_q = np.zeros(self.num_envs)
+        self.last_candidates: dict[str, np.ndarray] = {}
+
+    @property
+    def current_targets(self) -> np.ndarray:
+        return self.targets[-1]
+
+    def _record_state(self, observations: np.ndarray) -> None:
+        self.states.append(np.asarray(observations, dtype=np.float32).reshape(self.num_envs, -1))
+
+    def _record_action(self, actions: np.ndarray) -> None:
+        self.actions.append(actions.astype(np.float32))
+
+    def window(
+        self, device: torch.device | str = "cpu"
+    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor, int]:
+        """(returns, normalised states, actions, timesteps) windows (E, K, ·) and p."""
+        k, e = self.context, self.num_envs
+        p = min(self.t, k - 1)
+        first = self.t - p
+        states = np.zeros((e, k, self.obs_dim), dtype=np.float32)
+        actions = np.zeros((e, k, self.act_dim), dtype=np.float32)
+        returns = np.zeros((e, k), dtype=np.float32)
+        # The histories keep only the last K entries: index them from the end.
+        states[:, : p + 1] = np.stack(self.states[-(p + 1) :], axis=1)
+        if p:
+            actions[:, :p] = np.stack(self.actions[-p:], axis=1)
+        returns[:, : p + 1] = np.stack(self.targets[-(p + 1) :], axis=1) / self.norm.return_scale
+        timesteps = np.zeros((e, k), dtype=np.int64)
+        timesteps[:, : p + 1] = np.minimum(np.arange(first, self.t + 1), self.norm.max_timestep)
+        valid = torch.zeros(e, k, 1)
+        valid[:, : p + 1] = 1.0
+        normed = self.norm.states(torch.from_numpy(states)) * valid
+        return (
+            torch.from_numpy(returns).to(device),
+            normed.to(device),
+            torch.from_numpy(actions).to(device),
+            torch.from_numpy(timesteps).to(device),
+            p,
+        )
+
+    def act(self, observations: np.ndarray, active: np.ndarray | None = None) -> np.ndarray:
+        """Actions (E, act_dim); ``active``: the environments still running (a policy may
+        skip the others' work; their actions are not used)."""
+        raise NotImplementedError
+
+    def observe(self, rewards: np.ndarray) -> None:
+        """The rewards of the step just taken: advance the target returns."""
+        updated = (self.current_targets - np.asarray(rewards, dtype=np.float64)) / self.discount
+        if self.token_bounds is not None:
+            updated = np.clip(updated, *self.token_bounds)
+        self.targets.append(updated)
+        self.t += 1
+        keep = self.context  # only the last K steps are ever looked at
+        if len(self.states) > keep:
+            self.states, self.actions, self.targets = (
+                self.states[-keep:],
+                self.actions[-keep:],
+                self.targets[-keep - 1 :],
+            )
