@@ -21,7 +21,8 @@ import torch
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from _perf import RESULTS, MatmulShapes, floor_seconds, machine, timed, write_report
 from doctor_rl.config import ModelConfig
-from doctor_rl.doctor import Doctor, Normalization
+from doctor_rl.data.normalization import Normalization
+from doctor_rl.doctor import Doctor
 from doctor_rl.double_check import BatchedDoctorPolicy, DoubleCheckConfig
 from doctor_rl.files import write_json
 from doctor_rl.provenance import code_version

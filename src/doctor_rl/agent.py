@@ -11,8 +11,8 @@ from torch import nn
 
 from doctor_rl.checkpoint import latest_checkpoint, load_weights
 from doctor_rl.config import TrainConfig
+from doctor_rl.data.normalization import Normalization
 from doctor_rl.devices import torch_device
-from doctor_rl.doctor import Normalization
 from doctor_rl.double_check import (
     DoctorPolicy,
     DoubleCheckConfig,

@@ -2,104 +2,20 @@
 
 :class:`Doctor` holds both networks; :func:`joint_loss` is the training objective
 ``L(θ, φ) = L_recon(θ) + L_TD(φ)`` on one batch of windows. Normalisation
-statistics (:class:`Normalization`) come from the training data only and travel
-with the checkpoint.
+statistics (:class:`doctor_rl.data.normalization.Normalization`) come from the
+training data only and travel with the checkpoint.
 """
 
 from __future__ import annotations
-
-import math
-from dataclasses import asdict, dataclass
-from pathlib import Path
-from typing import Any
 
 import numpy as np
 import torch
 from torch import Tensor, nn
 
 from doctor_rl.config import ModelConfig, TrainConfig, ValueDesign
+from doctor_rl.data.normalization import Normalization
 from doctor_rl.model import MaskedTrajectoryModel, inference_view
-from doctor_rl.records import RecordError, from_record, read_json_object
 from doctor_rl.value import ValueHead, td_loss
-
-
-@dataclass(frozen=True)
-class Normalization:
-    """z-scoring of states and a common scale for returns, rewards and values."""
-
-    state_mean: list[float]
-    state_std: list[float]
-    return_scale: float  # returns, rewards and q are divided by this
-    dataset_return_min: float  # episode returns (discounted as the tokens) of the data
-    dataset_return_max: float
-    dataset_return_median: float
-    # Longest episode of the data, minus one: later timesteps were never trained, so
-    # inference clamps to it (an unseen timestep embedding would be noise).
-    max_timestep: int = 1000
-    # The range of the return tokens the model was trained on (every step's return-to-go,
-    # return units). Inference keeps the token in [min, max(max, R_0)]; None: a run from
-    # before 0.2, whose token is not bounded.
-    return_token_min: float | None = None
-    return_token_max: float | None = None
-
-    @classmethod
-    def from_dataset(cls, dataset: Any, discount: float, std_floor: float) -> Normalization:
-        returns = dataset.episode_returns(discount)
-        scale = float(max(np.abs(returns).max(), 1e-6))
-        tokens = dataset.returns_to_go(discount)
-        return cls(
-            state_mean=[float(v) for v in dataset.observations.mean(axis=0)],
-            state_std=[float(v) for v in np.maximum(dataset.observations.std(axis=0), std_floor)],
-            return_scale=scale,
-            dataset_return_min=float(returns.min()),
-            dataset_return_max=float(returns.max()),
-            dataset_return_median=float(np.median(returns)),
-            max_timestep=int(dataset.episode_lengths.max()) - 1,
-            return_token_min=float(tokens.min()),
-            return_token_max=float(tokens.max()),
-        )
-
-    def __post_init__(self) -> None:
-        if len(self.state_mean) != len(self.state_std):
-            raise ValueError(
-                f"state_mean has {len(self.state_mean)} entries, state_std {len(self.state_std)}"
-            )
-        if not all(math.isfinite(v) for v in self.state_mean):
-            raise ValueError("state_mean holds NaN or infinite values")
-        if not all(math.isfinite(v) and v > 0 for v in self.state_std):
-            raise ValueError("state_std must be finite and positive (states are divided by it)")
-        if not (math.isfinite(self.return_scale) and self.return_scale > 0):
-            raise ValueError(
-                f"return_scale must be finite and positive (returns are divided by it), "
-                f"got {self.return_scale!r}"
-            )
-        if self.max_timestep < 0:
-            raise ValueError(f"max_timestep must be at least 0, got {self.max_timestep}")
-        low, high = self.return_token_min, self.return_token_max
-        if (low is None) != (high is None) or (low is not None and high is not None and low > high):
-            raise ValueError(
-                f"return_token_min ({low}) and return_token_max ({high}) must both be set, "
-                "with min ≤ max, or both be null"
-            )
-
-    @classmethod
-    def load(cls, path: Path, obs_dim: int) -> Normalization:
-        """A run folder's ``normalization.json``, checked against the task's state size."""
-        norm = from_record(cls, read_json_object(path), str(path))
-        if len(norm.state_mean) != obs_dim:
-            raise RecordError(
-                f"{path}: state_mean has {len(norm.state_mean)} entries, the task's "
-                f"observations have {obs_dim}"
-            )
-        return norm
-
-    def to_dict(self) -> dict[str, Any]:
-        return asdict(self)
-
-    def states(self, states: Tensor) -> Tensor:
-        mean = torch.tensor(self.state_mean, dtype=states.dtype, device=states.device)
-        std = torch.tensor(self.state_std, dtype=states.dtype, device=states.device)
-        return (states - mean) / std
 
 
 class Doctor(nn.Module):

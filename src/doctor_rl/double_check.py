@@ -26,7 +26,8 @@ import numpy as np
 import torch
 
 from doctor_rl.config import CandidateHistory, SelectionMode
-from doctor_rl.doctor import Doctor, Normalization
+from doctor_rl.data.normalization import Normalization
+from doctor_rl.doctor import Doctor
 from doctor_rl.history import ReturnConditionedHistory
 from doctor_rl.model import inference_view
 

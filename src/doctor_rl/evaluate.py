@@ -17,7 +17,7 @@ from typing import Any, Protocol
 
 import numpy as np
 
-from doctor_rl.doctor import Normalization
+from doctor_rl.data.normalization import Normalization
 from doctor_rl.double_check import (
     BatchedDoctorPolicy,
     DoubleCheckConfig,

@@ -8,7 +8,7 @@ from __future__ import annotations
 import numpy as np
 import torch
 
-from doctor_rl.doctor import Normalization
+from doctor_rl.data.normalization import Normalization
 
 
 def return_token_bounds(

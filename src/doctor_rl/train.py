@@ -26,9 +26,10 @@ from doctor_rl.checkpoint import (
 )
 from doctor_rl.config import TrainConfig
 from doctor_rl.data.dataset import EpisodeDataset
+from doctor_rl.data.normalization import Normalization
 from doctor_rl.data.sampler import WindowSampler
 from doctor_rl.devices import torch_device
-from doctor_rl.doctor import Doctor, Normalization, value_calibration
+from doctor_rl.doctor import Doctor, value_calibration
 from doctor_rl.files import write_json
 from doctor_rl.methods import get_method
 from doctor_rl.model import sample_training_mask

@@ -34,7 +34,7 @@ from typing import IO, Any
 import numpy as np
 
 from doctor_rl.data.dataset import EpisodeDataset
-from doctor_rl.doctor import Normalization
+from doctor_rl.data.normalization import Normalization
 from doctor_rl.files import write_json
 from doctor_rl.provenance import code_version, package_versions
 from doctor_rl.records import from_record, read_json_object

@@ -14,7 +14,7 @@ import torch
 from torch import Tensor, nn
 
 from doctor_rl.config import ModelConfig
-from doctor_rl.doctor import Normalization
+from doctor_rl.data.normalization import Normalization
 from doctor_rl.history import ReturnConditionedHistory
 from doctor_rl.model import NUM_MODALITIES, STATE, run_blocks, transformer_blocks
 

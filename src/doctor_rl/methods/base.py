@@ -13,7 +13,7 @@ import torch
 from torch import Tensor, nn
 
 from doctor_rl.config import TrainConfig
-from doctor_rl.doctor import Normalization
+from doctor_rl.data.normalization import Normalization
 from doctor_rl.history import ReturnConditionedHistory
 
 Optimizers = dict[str, torch.optim.Optimizer]

@@ -9,7 +9,7 @@ from torch import Tensor, nn
 
 from doctor_rl.baselines.dt import BatchedDTPolicy, DecisionTransformer, dt_loss
 from doctor_rl.config import TrainConfig
-from doctor_rl.doctor import Normalization
+from doctor_rl.data.normalization import Normalization
 from doctor_rl.methods.base import Method, Optimizers, adamw
 
 

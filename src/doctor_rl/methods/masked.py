@@ -12,7 +12,8 @@ import torch
 from torch import Tensor, nn
 
 from doctor_rl.config import TrainConfig
-from doctor_rl.doctor import Doctor, Normalization, ema_update, joint_loss
+from doctor_rl.data.normalization import Normalization
+from doctor_rl.doctor import Doctor, ema_update, joint_loss
 from doctor_rl.double_check import BatchedDoctorPolicy, DoubleCheckConfig
 from doctor_rl.methods.base import Method, Optimizers, adamw, fused
 
