@@ -13,6 +13,7 @@ import numpy as np
 
 from doctor_rl.double_check import DoubleCheckConfig
 from doctor_rl.envs import make_env
+from doctor_rl.evaluate import lockstep
 from doctor_rl.files import write_json
 from doctor_rl.provenance import code_version
 
@@ -31,17 +32,9 @@ def play_double_check(
     policy = agent.batched_policy(np.array([target]), check, seed=seed)
     env = make_env(agent.task)
     obs, _ = env.reset(seed=seed)
-    step = 0
-    while max_steps is None or step < max_steps:
-        current = float(policy.current_targets[0])
-        action = policy.act(obs[None])[0]
-        candidates = policy.last_candidates
-        obs, reward, terminated, truncated, _ = env.step(action)
-        policy.observe(np.array([reward]))
-        yield current, candidates, float(reward)
-        step += 1
-        if terminated or truncated:
-            break
+    for step in lockstep(policy, [env], np.asarray(obs)[None].copy(), max_steps):
+        assert step.targets is not None
+        yield float(step.targets[0]), policy.last_candidates, float(step.rewards[0])
 
 
 def write_run_result(out: str, run: str, agent: Any, started: float, **fields: Any) -> None:

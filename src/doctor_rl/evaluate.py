@@ -10,7 +10,7 @@ return.
 from __future__ import annotations
 
 import time
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Protocol
@@ -71,6 +71,52 @@ class EvalResult:
         return path
 
 
+@dataclass
+class LockstepStep:
+    """One step of E environments in lockstep (:func:`lockstep`)."""
+
+    t: int  # the step's index, from 0
+    observations: np.ndarray  # (E, obs_dim) the step acted on
+    actions: np.ndarray  # (E, act_dim); rows of environments that had ended are unused
+    rewards: np.ndarray  # (E,); 0 where the environment had ended
+    terminated: np.ndarray  # (E,) bool
+    truncated: np.ndarray  # (E,) bool
+    stepped: np.ndarray  # (E,) bool: the environments this step ran
+    next_observations: np.ndarray  # (E, obs_dim) after the step
+    targets: np.ndarray | None  # (E,) the return token before the step (None: no token)
+
+
+def lockstep(
+    policy: Any, envs: Sequence[Any], observations: np.ndarray, max_steps: int | None = None
+) -> Iterator[LockstepStep]:
+    """The episode loop evaluation, fine-tuning and the diagnostics share: one
+    ``policy.act`` for the E environments (those that have ended cost the double check
+    nothing), a step of each running environment, ``policy.observe`` of the rewards; until
+    every episode has ended (or ``max_steps``). ``observations`` (E, obs_dim) are the
+    reset observations and are updated in place."""
+    total = len(envs)
+    active = np.ones(total, dtype=bool)
+    conditioned = isinstance(policy, ReturnConditionedHistory)
+    t = 0
+    while active.any() and (max_steps is None or t < max_steps):
+        targets = policy.current_targets.copy() if conditioned else None
+        stepped, before = active.copy(), observations.copy()
+        actions = policy.act(observations, active) if conditioned else policy.act(observations)
+        rewards = np.zeros(total)
+        terminated, truncated = np.zeros(total, dtype=bool), np.zeros(total, dtype=bool)
+        for k in map(int, np.flatnonzero(active)):
+            obs, reward, terminated[k], truncated[k], _ = envs[k].step(actions[k])
+            observations[k] = obs
+            rewards[k] = float(reward)
+            if terminated[k] or truncated[k]:
+                active[k] = False
+        policy.observe(rewards)
+        yield LockstepStep(
+            t, before, actions, rewards, terminated, truncated, stepped, observations, targets
+        )
+        t += 1
+
+
 def evaluate(
     agent: EvaluatedAgent,
     target_return: float,
@@ -108,7 +154,6 @@ def evaluate_targets(
     discounted = np.zeros(total)  # Σ γ^t r_t: the units of the target return token
     lengths = np.zeros(total, dtype=np.int64)
     discount = agent.config.discount
-    active = np.ones(total, dtype=bool)
     started = time.perf_counter()
     bar = None
     if progress:
@@ -116,21 +161,11 @@ def evaluate_targets(
 
         label = f"R={targets[0]:g}" if len(targets) == 1 else f"{len(targets)} targets"
         bar = tqdm(total=task.max_episode_steps, desc=f"eval {label}", unit="step")
-    conditioned = isinstance(policy, ReturnConditionedHistory)
-    while active.any():
-        # Ended episodes cost the model nothing (the double check skips them).
-        actions = policy.act(observations, active) if conditioned else policy.act(observations)
-        rewards = np.zeros(total)
-        for k in np.flatnonzero(active):
-            obs, reward, terminated, truncated, _ = envs[k].step(actions[k])
-            observations[k] = obs
-            rewards[k] = float(reward)
-            returns[k] += float(reward)
-            discounted[k] += discount ** int(lengths[k]) * float(reward)
+    for step in lockstep(policy, envs, observations):
+        for k in np.flatnonzero(step.stepped):
+            returns[k] += step.rewards[k]
+            discounted[k] += discount ** int(lengths[k]) * step.rewards[k]
             lengths[k] += 1
-            if terminated or truncated:
-                active[k] = False
-        policy.observe(rewards)
         if bar is not None:
             bar.update(1)
     if bar is not None:

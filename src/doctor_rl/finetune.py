@@ -44,7 +44,7 @@ from doctor_rl.data.sampler import WindowSampler
 from doctor_rl.doctor import Doctor
 from doctor_rl.double_check import DoubleCheckConfig
 from doctor_rl.envs import make_env
-from doctor_rl.evaluate import evaluate
+from doctor_rl.evaluate import evaluate, lockstep
 from doctor_rl.files import write_json
 from doctor_rl.methods import get_method
 from doctor_rl.provenance import code_version, package_versions
@@ -174,18 +174,15 @@ def rollout(
     policy = agent.batched_policy(np.array([target_return]), check, policy_seed)
     steps: dict[str, list[Any]] = {k: [] for k in ("obs", "act", "rew", "term", "trunc")}
     q_sum = 0.0
-    while True:
-        action = policy.act(np.asarray(observation)[None])[0]
+    observations = np.asarray(observation)[None].copy()
+    for step in lockstep(policy, [env], observations):
         q_sum += float(policy.last_q[0])
-        next_observation, reward, terminated, truncated, _ = env.step(action)
         for key, value in zip(
-            steps, (observation, action, reward, terminated, truncated), strict=True
+            steps,
+            (step.observations, step.actions, step.rewards, step.terminated, step.truncated),
+            strict=True,
         ):
-            steps[key].append(value)
-        policy.observe(np.array([float(reward)]))
-        observation = next_observation
-        if terminated or truncated:
-            break
+            steps[key].append(value[0])
     env.close()
     episode = Episode(
         observations=np.asarray(steps["obs"], dtype=np.float32),
@@ -193,7 +190,7 @@ def rollout(
         rewards=np.asarray(steps["rew"], dtype=np.float32),
         terminations=np.asarray(steps["term"], dtype=np.bool_),
         truncations=np.asarray(steps["trunc"], dtype=np.bool_),
-        final_observation=np.asarray(observation, dtype=np.float32),
+        final_observation=np.asarray(observations[0], dtype=np.float32),
     )
     return episode, q_sum / len(episode)
 
