@@ -38,9 +38,8 @@ import torch
 from safetensors.torch import load_file
 
 from doctor_rl.agent import Agent
-from doctor_rl.checkpoint import latest_checkpoint, load_checkpoint, save_checkpoint
+from doctor_rl.checkpoint import latest_checkpoint, save_checkpoint
 from doctor_rl.data.dataset import Episode, EpisodeDataset
-from doctor_rl.data.sampler import WindowSampler
 from doctor_rl.doctor import Doctor
 from doctor_rl.double_check import DoubleCheckConfig
 from doctor_rl.envs import make_env
@@ -255,25 +254,19 @@ class FineTuner:
         self.trainer = Trainer(
             self.train_config, self.out, dataset=initial, progress=False, normalization=norm
         )
-        trainer = self.trainer
-        load_checkpoint(self.offline.checkpoint, trainer.model, trainer.target, trainer.optimizers)
+        self.trainer.load_from(self.offline.checkpoint)
         self.sample_rng = np.random.default_rng([config.seed, 3])
-        self.trainer.mask_rng = np.random.default_rng([config.seed, 4])
+        # gradient updates count from 0 when fine-tuning begins
+        self.trainer.continue_at(0, np.random.default_rng([config.seed, 4]))
         self._rebuild_sampler(initial)
         self.env_steps = 0
         self.episodes = 0
-        self.trainer.step = 0  # gradient updates since fine-tuning began
 
     # ------------------------------------------------------------------ pieces
     def _rebuild_sampler(self, dataset: EpisodeDataset | None = None) -> None:
         """Windows from the buffer as it is now (``dataset``: the buffer's, already built)."""
-        self.trainer.dataset = self.buffer.dataset() if dataset is None else dataset
-        self.trainer.sampler = WindowSampler(
-            self.trainer.dataset,
-            self.trainer.context,
-            seed=0,
-            return_discount=self.train_config.discount,
-            rng=self.sample_rng,
+        self.trainer.use_data(
+            self.buffer.dataset() if dataset is None else dataset, self.sample_rng
         )
 
     def explorer(self) -> DoubleCheckConfig:
@@ -363,15 +356,14 @@ class FineTuner:
                     f"{self.out}/finetune.json differs from this run's settings; resume with the "
                     "same offline run and config (only --env-steps and --threads may change)"
                 )
-            state = load_checkpoint(
-                existing, self.trainer.model, self.trainer.target, self.trainer.optimizers
-            )
+            state = self.trainer.load_from(existing)
             extra = existing / "extra.safetensors"
             self.buffer.restore_online(load_file(str(extra)) if extra.exists() else {})
             self.env_steps, self.episodes = int(state["env_steps"]), int(state["episodes"])
-            self.trainer.step = int(state["updates"])
             self.sample_rng.bit_generator.state = state["sampler_rng"]
-            self.trainer.mask_rng.bit_generator.state = state["mask_rng"]
+            masks = np.random.default_rng()
+            masks.bit_generator.state = state["mask_rng"]
+            self.trainer.continue_at(int(state["updates"]), masks)
             self._rebuild_sampler()
             truncate_csv(self.out / "episodes.csv", "env_steps", self.env_steps)
             truncate_csv(self.out / "evaluations.csv", "env_steps", self.env_steps)

@@ -217,6 +217,24 @@ class Trainer:
         prune_checkpoints(self.run_dir, self.config.keep_checkpoints)
         return folder
 
+    # ------------------------------------------------------------------ for fine-tuning
+    def load_from(self, checkpoint: Path) -> dict[str, Any]:
+        """Weights, optimizers and torch RNG of ``checkpoint`` (a run of this model, e.g.
+        the offline run being fine-tuned); returns its ``state.json``."""
+        return load_checkpoint(checkpoint, self.model, self.target, self.optimizers)
+
+    def continue_at(self, step: int, mask_rng: np.random.Generator) -> None:
+        """Count gradient steps from ``step`` and draw the masks with ``mask_rng``."""
+        self.step, self.mask_rng = step, mask_rng
+
+    def use_data(self, dataset: EpisodeDataset, rng: np.random.Generator) -> None:
+        """Train on windows of ``dataset`` from now on, drawn with ``rng`` (fine-tuning's
+        buffer grows after every episode)."""
+        self.dataset = dataset
+        self.sampler = WindowSampler(
+            dataset, self.context, seed=0, return_discount=self.config.discount, rng=rng
+        )
+
     # ------------------------------------------------------------------ one step
     def train_step(self, lr: float | None = None) -> dict[str, float]:
         """One gradient step; ``lr``: the transformer's rate (default: the schedule's)."""
