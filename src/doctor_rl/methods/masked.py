@@ -22,7 +22,6 @@ class DoctorMethod(Method):
     name: ClassVar[str] = "doctor"
     value_head: ClassVar[bool] = True
     double_check: ClassVar[bool] = True
-    td: ClassVar[bool] = True  # the TD term of Eq. 6
 
     def build(
         self, config: TrainConfig, obs_dim: int, act_dim: int, context: int
@@ -53,11 +52,16 @@ class DoctorMethod(Method):
         expectile: float,
     ) -> dict[str, Tensor]:
         assert isinstance(model, Doctor) and isinstance(target, Doctor)
-        return joint_loss(model, target, batch, visible, config, expectile, td=self.td)
+        # The TD term of Eq. 6 trains the value head; without one (MTM) only the
+        # reconstruction is left.
+        return joint_loss(model, target, batch, visible, config, expectile, td=self.value_head)
 
     def after_step(self, model: nn.Module, target: nn.Module | None, config: TrainConfig) -> None:
-        assert isinstance(model, Doctor) and isinstance(target, Doctor)
-        ema_update(target, model, config.target_ema)
+        """The EMA update of the target the value head bootstraps from (MTM: none, its
+        target is never read)."""
+        if self.value_head:
+            assert isinstance(model, Doctor) and isinstance(target, Doctor)
+            ema_update(target, model, config.target_ema)
 
     def policy(
         self,
@@ -69,13 +73,12 @@ class DoctorMethod(Method):
         seed: int,
     ) -> BatchedDoctorPolicy:
         assert isinstance(model, Doctor)
-        check = self.double_check_config(double_check or DoubleCheckConfig())
+        check = double_check or DoubleCheckConfig()
+        if not self.value_head:  # nothing to choose by: the return token asked for
+            check = replace(check, num_candidates=1, values=False)
         return BatchedDoctorPolicy(
             model, normalization, config.discount, target_returns, check, seed
         )
-
-    def double_check_config(self, config: DoubleCheckConfig) -> DoubleCheckConfig:
-        return config
 
 
 class MTMMethod(DoctorMethod):
@@ -86,10 +89,3 @@ class MTMMethod(DoctorMethod):
 
     name: ClassVar[str] = "mtm"
     value_head: ClassVar[bool] = False
-    td: ClassVar[bool] = False
-
-    def after_step(self, model: nn.Module, target: nn.Module | None, config: TrainConfig) -> None:
-        """No EMA: the target is never read."""
-
-    def double_check_config(self, config: DoubleCheckConfig) -> DoubleCheckConfig:
-        return replace(config, num_candidates=1, values=False)
