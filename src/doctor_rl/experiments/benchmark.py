@@ -138,9 +138,13 @@ def _train_d3rlpy(cell: Cell, run_dir: Path) -> tuple[Any, None, list[Path]]:
     return config, None, checkpoints(run_dir)
 
 
-def _double_check(cell: Cell) -> DoubleCheckConfig:
+def _double_check(cell: Cell) -> DoubleCheckConfig | None:
+    """The double check the cell's method acts through (Doctor, MTM); None: DT, d3rlpy."""
     from doctor_rl.double_check import DoubleCheckConfig
+    from doctor_rl.methods import METHODS
 
+    if cell.method not in METHODS or not METHODS[cell.method].double_check:
+        return None
     return DoubleCheckConfig(num_candidates=cell.num_candidates, mode="alignment")
 
 
@@ -152,10 +156,8 @@ def _finished(cell: Cell, out: Path) -> dict[str, Any] | None:
     if not path.exists():
         return None
     finished: dict[str, Any] = json.loads(path.read_text())
-    from doctor_rl.methods import METHODS
-
-    ours = cell.method in METHODS and METHODS[cell.method].double_check
-    if ours and finished.get("double_check") != _double_check(cell).to_dict():
+    check = _double_check(cell)
+    if check is not None and finished.get("double_check") != check.to_dict():
         return None
     return finished
 
@@ -223,9 +225,7 @@ def _train_and_evaluate(cell: Cell, out: Path, progress: bool) -> dict[str, Any]
     from doctor_rl.agent import load
     from doctor_rl.baselines.d3rlpy_adapter import D3RLPY_METHODS, D3rlpyAgent
     from doctor_rl.evaluate import EvaluatedAgent, evaluate
-    from doctor_rl.methods import METHODS
 
-    ours_evaluated = cell.method in METHODS and METHODS[cell.method].double_check  # Doctor, MTM
     check = _double_check(cell)
     path = out / "cells" / f"{cell.name}.json"
     finished = _finished(cell, out)  # again: another process may have finished it
@@ -243,7 +243,7 @@ def _train_and_evaluate(cell: Cell, out: Path, progress: bool) -> dict[str, Any]
     eval_started = time.perf_counter()
     for folder in saved:
         tag = f"N{cell.num_candidates}_ep{cell.episodes}"
-        if ours_evaluated and not check.bf16:
+        if check is not None and not check.bf16:
             tag += "_fp32"  # (older caches, without the tag, ran in bf16)
         cache = run_dir / "eval" / f"bench_{folder.stem}_{tag}.json"
         if cache.exists():
@@ -272,7 +272,7 @@ def _train_and_evaluate(cell: Cell, out: Path, progress: bool) -> dict[str, Any]
         "run": str(run_dir),
         "config": config.to_dict(),
         "dataset": {k: dataset_record.get(k) for k in ("spec", "source", "content_hash", "label")},
-        "double_check": check.to_dict() if ours_evaluated else None,
+        "double_check": check.to_dict() if check is not None else None,
         "checkpoints": scores,
         "last": scores[-1],
         "best": max(scores, key=lambda s: s["normalized_mean"]),
