@@ -6,6 +6,7 @@ from __future__ import annotations
 import json
 import os
 import platform
+import sys
 import time
 from collections import Counter
 from collections.abc import Callable
@@ -76,6 +77,26 @@ def floor_seconds(
 
 def machine() -> str:
     return f"{platform.machine()}, {os.cpu_count()} cores, torch {torch.__version__}, {torch.get_num_threads()} threads"
+
+
+def publish(out: Path, rows: list[dict[str, Any]], **extra: Any) -> None:
+    """Write a benchmark's result file — the command that ran, the machine, the code
+    version, its rows and ``extra`` — and, if it is one of docs/results/'s, regenerate
+    perf.md."""
+    from doctor_rl.files import write_json
+    from doctor_rl.provenance import code_version
+
+    script = Path(sys.argv[0]).name
+    payload = {
+        "command": f"python benchmarks/{script} " + " ".join(sys.argv[1:]),
+        "machine": machine(),
+        "code_version": code_version(),
+        "rows": rows,
+        **extra,
+    }
+    write_json(out, payload)
+    if out.parent == RESULTS:
+        write_report()
 
 
 def write_report() -> None:

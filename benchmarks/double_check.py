@@ -19,13 +19,11 @@ import numpy as np
 import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from _perf import RESULTS, MatmulShapes, floor_seconds, machine, timed, write_report
+from _perf import RESULTS, MatmulShapes, floor_seconds, publish, timed
 from doctor_rl.config import ModelConfig
 from doctor_rl.data.normalization import Normalization
 from doctor_rl.doctor import Doctor
 from doctor_rl.double_check import BatchedDoctorPolicy, DoubleCheckConfig
-from doctor_rl.files import write_json
-from doctor_rl.provenance import code_version
 
 
 def one_step(
@@ -98,15 +96,7 @@ def main() -> None:
                 }
                 print(json.dumps(row), flush=True)
                 rows.append(row)
-    payload = {
-        "command": "python benchmarks/double_check.py " + " ".join(sys.argv[1:]),
-        "machine": machine(),
-        "code_version": code_version(),
-        "rows": rows,
-    }
-    write_json(args.out, payload)
-    if args.out.parent == RESULTS:
-        write_report()
+    publish(args.out, rows)
 
 
 if __name__ == "__main__":

@@ -27,12 +27,10 @@ import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 import doctor_rl
-from _perf import RESULTS, machine, write_report
+from _perf import RESULTS, publish
 from doctor_rl.config import preset
 from doctor_rl.double_check import DoubleCheckConfig
 from doctor_rl.evaluate import evaluate
-from doctor_rl.files import write_json
-from doctor_rl.provenance import code_version
 from doctor_rl.train import Trainer
 from train_step import synthetic
 
@@ -121,16 +119,7 @@ def main() -> None:
                     / mtm["act_ms_per_lockstep_step"],
                 }
             )
-    payload = {
-        "command": "python benchmarks/evaluation.py " + " ".join(sys.argv[1:]),
-        "machine": machine(),
-        "code_version": code_version(),
-        "rows": rows,
-        "doctor_over_mtm": ratios,
-    }
-    write_json(args.out, payload)
-    if args.out.parent == RESULTS:
-        write_report()
+    publish(args.out, rows, doctor_over_mtm=ratios)
 
 
 if __name__ == "__main__":

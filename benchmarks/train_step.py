@@ -25,12 +25,10 @@ import numpy as np
 import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from _perf import RESULTS, MatmulShapes, floor_seconds, machine, timed, write_report
+from _perf import RESULTS, MatmulShapes, floor_seconds, publish, timed
 from doctor_rl.config import preset
 from doctor_rl.data.dataset import Episode, EpisodeDataset
-from doctor_rl.files import write_json
 from doctor_rl.model import sample_training_mask
-from doctor_rl.provenance import code_version
 from doctor_rl.tasks import get_task
 from doctor_rl.train import Trainer, batch_to_tensors
 
@@ -124,19 +122,14 @@ def main() -> None:
                 }
                 print(json.dumps(row), flush=True)
                 rows.append(row)
-    payload = {
-        "command": "python benchmarks/train_step.py " + " ".join(sys.argv[1:]),
-        "machine": machine(),
-        "code_version": code_version(),
-        "note": "median of interleaved single steps; masks: each method's own seeded "
+    publish(
+        args.out,
+        rows,
+        note="median of interleaved single steps; masks: each method's own seeded "
         "AUTO_MASK sequence (the same for Doctor and MTM)",
-        "rows": rows,
-        "doctor_over_mtm": ratios(rows),
-        "passes": passes_rows,
-    }
-    write_json(args.out, payload)
-    if args.out.parent == RESULTS:
-        write_report()
+        doctor_over_mtm=ratios(rows),
+        passes=passes_rows,
+    )
 
 
 def passes(doctor: Trainer, mtm: Trainer, repeats: int) -> dict[str, object]:
