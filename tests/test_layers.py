@@ -112,7 +112,6 @@ def test_the_check_sees_an_upward_import(tmp_path: Path) -> None:
 # them and lower (then remove) their entry here.
 MAX_LINES = 400
 STILL_OVER = {
-    "doctor_rl/finetune.py": 562,
     "doctor_rl/experiments/benchmark.py": 734,
     "doctor_rl/data/behaviour.py": 830,
 }

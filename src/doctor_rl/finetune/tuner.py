@@ -1,201 +1,30 @@
-"""Offline-to-online fine-tuning with the double check as the explorer (paper 3.3 Eq. 9,
-4.3, C.2, D.1; METHOD.md §6). The authors did not release a working version of this.
-
-``FineTuner(offline_run, out, FinetuneConfig()).run()``:
-
-1. a trajectory replay buffer starts with the top ``top_fraction`` (5%) of the offline
-   dataset's episodes by return;
-2. one whole episode is rolled out with the exploration policy — the double check
-   with Boltzmann selection ``π(a_i) ∝ exp(β q_i)`` over N candidates drawn around
-   the target ``R_max`` (the data's best return) with ``δ = 2·R_max`` — and added to
-   the buffer;
-3. ``updates_per_episode`` (200) gradient steps of the joint loss on buffer windows;
-4. repeat until ``env_steps`` environment steps are spent.
-
-The offline run's normalisation stays fixed (inputs keep the scale the model learnt),
-its optimizers continue from their saved state, and the transformer's learning rate
-stays where the offline schedule ended. Evaluation (the offline protocol: double check
-in alignment mode, fixed seeds) runs before the first episode and every
-``eval_every`` environment steps. The output folder is a run folder like an offline
-one (``doctor_rl.load`` and ``doctor-rl eval`` read it), plus ``finetune.json``,
-``episodes.csv``, ``evaluations.csv`` and ``finetune_summary.json``. Checkpoints carry
-the online episodes of the buffer and every RNG: a resumed run continues exactly.
-"""
+"""The fine-tuning loop: roll out, add to the buffer, update, evaluate, checkpoint."""
 
 from __future__ import annotations
 
-import csv
 import dataclasses
 import json
 import shutil
 import time
-from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Literal
+from typing import Any
 
 import numpy as np
-import torch
 from safetensors.torch import load_file
 
 from doctor_rl.agent import Agent
 from doctor_rl.checkpoint import latest_checkpoint, save_checkpoint
-from doctor_rl.data.dataset import Episode, EpisodeDataset
+from doctor_rl.data.dataset import EpisodeDataset
 from doctor_rl.doctor import Doctor
 from doctor_rl.double_check import DoubleCheckConfig
-from doctor_rl.envs import make_env
-from doctor_rl.evaluate import evaluate, lockstep
+from doctor_rl.evaluate import evaluate
 from doctor_rl.files import write_json
+from doctor_rl.finetune.buffer import TrajectoryBuffer, episode_seed, rollout
+from doctor_rl.finetune.config import FinetuneConfig
+from doctor_rl.finetune.logs import EPISODE_FIELDS, EVAL_FIELDS, append_row, read_csv
 from doctor_rl.methods import get_method
 from doctor_rl.provenance import code_version, package_versions
 from doctor_rl.train import Trainer, learning_rate, truncate_csv
-
-Explore = Literal["boltzmann", "max", "single"]
-EXPLORE_RULES: tuple[Explore, ...] = ("boltzmann", "max", "single")
-
-EPISODE_FIELDS = (
-    "episode",
-    "env_steps",
-    "return",
-    "length",
-    "target",
-    "updates",
-    "loss",
-    "td",
-    "q_mean",
-    "explore_q",
-    "rollout_s",
-    "update_s",
-    "wall_s",
-)
-EVAL_FIELDS = (
-    "env_steps",
-    "episodes",
-    "updates",
-    "target",
-    "return_mean",
-    "return_std",
-    "normalized_mean",
-    "normalized_std",
-    "wall_s",
-)
-
-
-@dataclass
-class FinetuneConfig:
-    env_steps: int = 200_000  # environment steps to spend (paper: 200k; Table 4: 20k, 100k)
-    updates_per_episode: int = 200  # gradient steps after each episode (paper: 200)
-    top_fraction: float = 0.05  # offline episodes that seed the buffer, best first (paper: 5%)
-    # boltzmann: Eq. 9 (the paper's explorer); max: argmax q over the same candidates;
-    # single: no double check, one candidate at the target (plain fine-tuning)
-    explore: Explore = "boltzmann"
-    target_return: float | None = None  # exploration target; None: the data's max return
-    window_factor: float = 2.0  # δ = factor × target (paper: δ = 2·R_max)
-    beta: float = 100.0  # Boltzmann β on the normalised value scale (paper: 100)
-    num_candidates: int = 64  # N of the explorer (paper: 300; 64 as at the cpu evaluation)
-    batch_size: int | None = None  # windows per update; None: the offline run's
-    lr: float | None = None  # transformer rate; None: where the offline schedule ended
-    eval_every: int = 20_000  # environment steps between evaluations (and one at 0 and the end)
-    eval_episodes: int = 10  # episodes per evaluation, seeded eval_seed + i
-    eval_seed: int = 0  # the offline protocol's seeds
-    eval_target: float | None = None  # evaluation target; None: the data's max return
-    eval_num_candidates: int = 64  # N of the evaluation's double check (alignment mode)
-    checkpoint_every: int = 10  # episodes between checkpoints (plus one at every evaluation)
-    seed: int = 0  # seeds the episodes' environments, the explorer, windows and masks
-    threads: int | None = None  # torch threads; None: torch's default
-
-    def to_dict(self) -> dict[str, Any]:
-        return dataclasses.asdict(self)
-
-    def same_run(self, saved: dict[str, Any]) -> bool:
-        """Whether ``saved`` (a ``finetune.json`` config) is this run's config; what a
-        resume may change (the step budget, the thread count) is left out."""
-        free = dict.fromkeys(("env_steps", "threads"))
-        return {**saved, **free} == {**self.to_dict(), **free}
-
-    def check(self) -> None:
-        if self.explore not in EXPLORE_RULES:
-            raise ValueError(f"explore must be one of {', '.join(EXPLORE_RULES)}: {self.explore!r}")
-        if not 0.0 < self.top_fraction <= 1.0:
-            raise ValueError(f"top_fraction must be in (0, 1], got {self.top_fraction}")
-        for name in ("env_steps", "eval_every", "eval_episodes", "checkpoint_every"):
-            if getattr(self, name) < 1:
-                raise ValueError(f"{name} must be at least 1, got {getattr(self, name)}")
-        if self.updates_per_episode < 0 or self.num_candidates < 1:
-            raise ValueError("updates_per_episode must be ≥ 0 and num_candidates ≥ 1")
-
-
-# ---------------------------------------------------------------------- the buffer
-class TrajectoryBuffer:
-    """Whole episodes: the best ``top_fraction`` of the offline data, then every
-    online episode in the order it was played. Nothing is evicted (the paper's 200k
-    steps add about 200 episodes)."""
-
-    def __init__(self, offline: EpisodeDataset, top_fraction: float):
-        self.initial = offline.keep_top_fraction(top_fraction)
-        self.online: list[Episode] = []
-
-    def add(self, episode: Episode) -> None:
-        self.online.append(episode)
-
-    def dataset(self) -> EpisodeDataset:
-        return EpisodeDataset.from_episodes(
-            [*self.initial.episodes(), *self.online], source="finetune buffer"
-        )
-
-    def online_tensors(self) -> dict[str, torch.Tensor]:
-        """The online episodes as flat tensors (``buffer.*`` in a checkpoint)."""
-        if not self.online:
-            return {}
-        arrays = EpisodeDataset.from_episodes(self.online).arrays()
-        return {f"buffer.{k}": torch.from_numpy(np.ascontiguousarray(v)) for k, v in arrays.items()}
-
-    def restore_online(self, tensors: dict[str, torch.Tensor]) -> None:
-        if "buffer.rewards" not in tensors:
-            self.online = []
-            return
-        arrays = {k[len("buffer.") :]: v.numpy() for k, v in tensors.items()}
-        self.online = EpisodeDataset.from_arrays(arrays).episodes()
-
-
-# ---------------------------------------------------------------------- one episode
-def rollout(
-    agent: Agent,
-    check: DoubleCheckConfig,
-    target_return: float,
-    env_seed: int,
-    policy_seed: int,
-) -> tuple[Episode, float]:
-    """One whole episode of ``agent``'s double-check policy at ``target_return``;
-    returns the episode and the mean q of the chosen actions."""
-    env = make_env(agent.task)
-    observation, _ = env.reset(seed=env_seed)
-    env.action_space.seed(env_seed)
-    policy = agent.batched_policy(np.array([target_return]), check, policy_seed)
-    steps: dict[str, list[Any]] = {k: [] for k in ("obs", "act", "rew", "term", "trunc")}
-    q_sum = 0.0
-    observations = np.asarray(observation)[None].copy()
-    for step in lockstep(policy, [env], observations):
-        q_sum += float(policy.last_q[0])
-        for key, value in zip(
-            steps,
-            (step.observations, step.actions, step.rewards, step.terminated, step.truncated),
-            strict=True,
-        ):
-            steps[key].append(value[0])
-    env.close()
-    episode = Episode(
-        observations=np.asarray(steps["obs"], dtype=np.float32),
-        actions=np.asarray(steps["act"], dtype=np.float32),
-        rewards=np.asarray(steps["rew"], dtype=np.float32),
-        terminations=np.asarray(steps["term"], dtype=np.bool_),
-        truncations=np.asarray(steps["trunc"], dtype=np.bool_),
-        final_observation=np.asarray(observations[0], dtype=np.float32),
-    )
-    return episode, q_sum / len(episode)
-
-
-def _seed(*parts: int) -> int:
-    return int(np.random.SeedSequence(list(parts)).generate_state(1)[0])
 
 
 # ---------------------------------------------------------------------- the loop
@@ -400,7 +229,7 @@ class FineTuner:
             "normalized_std": round(float(result.normalized.std()), 3),
             "wall_s": result.payload["wall_s"],
         }
-        _append(self.out / "evaluations.csv", EVAL_FIELDS, row)
+        append_row(self.out / "evaluations.csv", EVAL_FIELDS, row)
         return row
 
     def _evaluated(self, env_steps: int) -> bool:
@@ -431,8 +260,8 @@ class FineTuner:
                     self.agent(latest),
                     explorer,
                     self.target,
-                    env_seed=_seed(c.seed, self.episodes, 0),
-                    policy_seed=_seed(c.seed, self.episodes, 1),
+                    env_seed=episode_seed(c.seed, self.episodes, 0),
+                    policy_seed=episode_seed(c.seed, self.episodes, 1),
                 )
                 rolled = time.perf_counter()
                 self.buffer.add(episode)
@@ -446,7 +275,7 @@ class FineTuner:
                 self.env_steps += len(episode)
                 self.episodes += 1
                 now = time.perf_counter()
-                _append(
+                append_row(
                     self.out / "episodes.csv",
                     EPISODE_FIELDS,
                     {
@@ -516,35 +345,6 @@ class FineTuner:
         return tqdm(
             total=self.config.env_steps, initial=self.env_steps, desc="finetune", unit="step"
         )
-
-
-def _append(path: Path, fields: tuple[str, ...], row: dict[str, Any]) -> None:
-    new = not path.exists() or path.stat().st_size == 0
-    with path.open("a", newline="") as f:
-        writer = csv.DictWriter(f, fieldnames=list(fields))
-        if new:
-            writer.writeheader()
-        writer.writerow(row)
-
-
-def read_csv(path: Path) -> list[dict[str, Any]]:
-    """A log's rows with numbers as numbers."""
-    if not path.exists():
-        return []
-    with path.open() as f:
-        rows = list(csv.DictReader(f))
-    parsed = []
-    for row in rows:
-        parsed.append({k: _number(v) for k, v in row.items()})
-    return parsed
-
-
-def _number(text: str) -> Any:
-    try:
-        value = float(text)
-    except ValueError:
-        return text
-    return int(value) if value.is_integer() and "." not in text else value
 
 
 def finetune(

@@ -1,0 +1,54 @@
+"""What a fine-tuning run is asked to do (``doctor-rl finetune``'s options)."""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass
+from typing import Any, Literal
+
+Explore = Literal["boltzmann", "max", "single"]
+EXPLORE_RULES: tuple[Explore, ...] = ("boltzmann", "max", "single")
+
+
+@dataclass
+class FinetuneConfig:
+    env_steps: int = 200_000  # environment steps to spend (paper: 200k; Table 4: 20k, 100k)
+    updates_per_episode: int = 200  # gradient steps after each episode (paper: 200)
+    top_fraction: float = 0.05  # offline episodes that seed the buffer, best first (paper: 5%)
+    # boltzmann: Eq. 9 (the paper's explorer); max: argmax q over the same candidates;
+    # single: no double check, one candidate at the target (plain fine-tuning)
+    explore: Explore = "boltzmann"
+    target_return: float | None = None  # exploration target; None: the data's max return
+    window_factor: float = 2.0  # δ = factor × target (paper: δ = 2·R_max)
+    beta: float = 100.0  # Boltzmann β on the normalised value scale (paper: 100)
+    num_candidates: int = 64  # N of the explorer (paper: 300; 64 as at the cpu evaluation)
+    batch_size: int | None = None  # windows per update; None: the offline run's
+    lr: float | None = None  # transformer rate; None: where the offline schedule ended
+    eval_every: int = 20_000  # environment steps between evaluations (and one at 0 and the end)
+    eval_episodes: int = 10  # episodes per evaluation, seeded eval_seed + i
+    eval_seed: int = 0  # the offline protocol's seeds
+    eval_target: float | None = None  # evaluation target; None: the data's max return
+    eval_num_candidates: int = 64  # N of the evaluation's double check (alignment mode)
+    checkpoint_every: int = 10  # episodes between checkpoints (plus one at every evaluation)
+    seed: int = 0  # seeds the episodes' environments, the explorer, windows and masks
+    threads: int | None = None  # torch threads; None: torch's default
+
+    def to_dict(self) -> dict[str, Any]:
+        return dataclasses.asdict(self)
+
+    def same_run(self, saved: dict[str, Any]) -> bool:
+        """Whether ``saved`` (a ``finetune.json`` config) is this run's config; what a
+        resume may change (the step budget, the thread count) is left out."""
+        free = dict.fromkeys(("env_steps", "threads"))
+        return {**saved, **free} == {**self.to_dict(), **free}
+
+    def check(self) -> None:
+        if self.explore not in EXPLORE_RULES:
+            raise ValueError(f"explore must be one of {', '.join(EXPLORE_RULES)}: {self.explore!r}")
+        if not 0.0 < self.top_fraction <= 1.0:
+            raise ValueError(f"top_fraction must be in (0, 1], got {self.top_fraction}")
+        for name in ("env_steps", "eval_every", "eval_episodes", "checkpoint_every"):
+            if getattr(self, name) < 1:
+                raise ValueError(f"{name} must be at least 1, got {getattr(self, name)}")
+        if self.updates_per_episode < 0 or self.num_candidates < 1:
+            raise ValueError("updates_per_episode must be ≥ 0 and num_candidates ≥ 1")
