@@ -113,7 +113,6 @@ def test_the_check_sees_an_upward_import(tmp_path: Path) -> None:
 MAX_LINES = 400
 STILL_OVER = {
     "doctor_rl/experiments/benchmark.py": 734,
-    "doctor_rl/data/behaviour.py": 830,
 }
 
 
