@@ -107,22 +107,16 @@ def test_the_check_sees_an_upward_import(tmp_path: Path) -> None:
     assert _layer("doctor_rl.data.behaviour") < _layer("doctor_rl.checkpoint")
 
 
-# Issue 24: no source file over ~400 lines. The ones still over it (at their size when
-# this test and the method registry landed) may not grow; split
-# them and lower (then remove) their entry here.
+# Issue 24: no source file over ~400 lines (the last three over it were split into
+# the packages finetune/, data/behaviour/ and experiments/benchmark/).
 MAX_LINES = 400
-STILL_OVER = {
-    "doctor_rl/experiments/benchmark.py": 734,
-}
 
 
 def test_no_source_file_grows_past_the_size_limit() -> None:
     too_long = []
     for path in sorted((SRC / "doctor_rl").rglob("*.py")):
-        name = path.relative_to(SRC).as_posix()
         lines = len(path.read_text().splitlines())
-        if lines > STILL_OVER.get(name, MAX_LINES):
-            too_long.append(f"{name}: {lines} lines (limit {STILL_OVER.get(name, MAX_LINES)})")
+        if lines > MAX_LINES:
+            name = path.relative_to(SRC).as_posix()
+            too_long.append(f"{name}: {lines} lines (limit {MAX_LINES})")
     assert not too_long, "split these files:\n" + "\n".join(too_long)
-    stale = [name for name in STILL_OVER if not (SRC / name).is_file()]
-    assert not stale, f"remove from STILL_OVER (gone): {stale}"

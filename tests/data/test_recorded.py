@@ -137,7 +137,7 @@ def test_data_build_prints_the_verdict(minari_root: Path, monkeypatch: pytest.Mo
 
 
 def test_benchmark_names_the_package_a_rebuilt_dataset_differs_in() -> None:
-    from doctor_rl.experiments.benchmark import _why_rebuilt_differs
+    from doctor_rl.experiments.benchmark.sweep import _why_rebuilt_differs
 
     build = recorded_build("hopper-medium", 0, None)
     assert build is not None

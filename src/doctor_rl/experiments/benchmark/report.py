@@ -1,0 +1,254 @@
+"""``benchmark.md`` / ``benchmark.json`` and the learning curves, from the cell JSONs."""
+
+from __future__ import annotations
+
+import json
+import textwrap
+from collections.abc import Sequence
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+
+from doctor_rl.data.validate import DatasetError
+from doctor_rl.experiments.benchmark.cells import BENCHMARK_METHODS, summary_wall
+from doctor_rl.files import (
+    atomic_path,
+    write_json,
+    write_text_atomic,
+)
+from doctor_rl.tasks import LOCAL_LABEL, TASKS
+
+if TYPE_CHECKING:
+    pass
+
+
+def _train_wall(cell: dict[str, Any]) -> float | None:
+    """A cell's training wall time. A cell whose invocation only reused a trained run
+    (train_wall_s ≈ 0) takes the run's own — that run's last training segment (from its
+    ``train_summary.json``), a lower bound if the training itself was resumed — as the
+    cell recorded it (``run_train_wall_s``) or, for cells written before that field,
+    from the run folder if it is still there; None (d3rlpy runs have no summary) when
+    neither is known."""
+    if cell["train_wall_s"] >= 1.0:
+        return float(cell["train_wall_s"])
+    if cell.get("run_train_wall_s") is not None:
+        return float(cell["run_train_wall_s"])
+    return summary_wall(Path(cell["run"]))
+
+
+def _mean_std(values: Sequence[float]) -> tuple[float, float]:
+    array = np.asarray(values, dtype=np.float64)
+    return float(array.mean()), float(array.std())
+
+
+def _seconds(value: float | None) -> str:
+    return "–" if value is None else f"{value:.0f}"
+
+
+def _train_seconds(entry: dict[str, Any]) -> str:
+    """The mean training wall, and over how many seeds when not all of them are known."""
+    known, seeds = entry.get("train_wall_seeds", len(entry["seeds"])), len(entry["seeds"])
+    text = _seconds(entry["train_wall_s"])
+    return text if known in (0, seeds) else f"{text} ({known} of {seeds})"
+
+
+def report(out: Path) -> dict[str, Any]:
+    """Rebuild ``benchmark.json`` and ``benchmark.md`` from ``out/cells/*.json``."""
+    paths = sorted((out / "cells").glob("*.json"))
+    if not paths:
+        raise FileNotFoundError(f"{out}/cells holds no cell results; run `doctor-rl benchmark`")
+    cells = [json.loads(p.read_text()) for p in paths]
+    names = dict.fromkeys(c["cell"]["task"] for c in cells)
+    # A row averages seeds, and a table compares methods, on one dataset.
+    for task, hashes in hashes_by_task(paths, cells).items():
+        if len(hashes) > 1:
+            raise DatasetError(
+                str(out / "cells"),
+                f"the {task} cells were trained on different datasets ({where_trained(hashes)}); "
+                "move one dataset's cells to another folder",
+                field="dataset.content_hash",
+            )
+    tasks = sorted(names, key=_task_order)
+    methods = [m for m in BENCHMARK_METHODS if any(c["cell"]["method"] == m for c in cells)]
+    table: dict[str, dict[str, dict[str, Any]]] = {}
+    for task in tasks:
+        for method in methods:
+            mine = [c for c in cells if c["cell"]["task"] == task and c["cell"]["method"] == method]
+            if not mine:
+                continue
+            entry: dict[str, Any] = {"seeds": sorted(c["cell"]["seed"] for c in mine)}
+            for which in ("last", "best"):
+                mean, std = _mean_std([c[which]["normalized_mean"] for c in mine])
+                entry[which] = {"mean": round(mean, 2), "std": round(std, 2)}
+            walls = [w for w in map(_train_wall, mine) if w is not None]
+            entry["curve"] = _curve(mine)
+            entry["train_wall_s"] = round(float(np.mean(walls)), 1) if walls else None
+            entry["train_wall_seeds"] = len(walls)  # of len(seeds): the others unknown
+            entry["eval_wall_s"] = round(float(np.mean([c["eval_wall_s"] for c in mine])), 1)
+            entry["dataset_hash"] = mine[0]["dataset"]["content_hash"]
+            entry["label"] = mine[0]["dataset"].get("label")
+            table.setdefault(task, {})[method] = entry
+    commands = out / "commands.json"
+    summary = {
+        "tasks": tasks,
+        "methods": methods,
+        "table": table,
+        "commands": json.loads(commands.read_text())["commands"] if commands.exists() else [],
+        "cells": [p.name for p in paths],
+        "code_versions": sorted({c["code_version"] for c in cells}),
+        "machine": cells[0]["machine"],
+    }
+    write_json(out / "benchmark.json", summary)
+    write_text_atomic(out / "benchmark.md", format_table(summary))
+    plot_curves(summary, out / "benchmark_curves.png")
+    return summary
+
+
+def _curve(cells: Sequence[dict[str, Any]]) -> dict[str, list[float]]:
+    """Normalised score against training step, mean and std over the cells' seeds, at
+    the checkpoint steps every seed evaluated."""
+    by_seed = [{c["step"]: c["normalized_mean"] for c in cell["checkpoints"]} for cell in cells]
+    steps = sorted(set.intersection(*(set(scores) for scores in by_seed)))
+    means, stds = zip(*(_mean_std([s[step] for s in by_seed]) for step in steps), strict=True)
+    return {
+        "steps": steps,
+        "mean": [round(v, 2) for v in means],
+        "std": [round(v, 2) for v in stds],
+    }
+
+
+def plot_curves(summary: dict[str, Any], path: Path) -> None:
+    """One panel per task: each method's normalised score at every checkpoint (mean ±
+    std over seeds), with each task's dataset hash and the code version on the figure."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    tasks, table = summary["tasks"], summary["table"]
+    columns = min(3, len(tasks))
+    rows = -(-len(tasks) // columns)
+    fig, axes = plt.subplots(rows, columns, figsize=(4.6 * columns, 3.6 * rows), squeeze=False)
+    for ax, task in zip(axes.flat, tasks, strict=False):
+        hashes = set()
+        for method, entry in table[task].items():
+            curve = entry["curve"]
+            steps, mean, std = (np.asarray(curve[k], dtype=float) for k in ("steps", "mean", "std"))
+            ax.plot(steps, mean, "o-", ms=3, label=f"{method} ({len(entry['seeds'])})")
+            ax.fill_between(steps, mean - std, mean + std, alpha=0.15)
+            hashes.add(str(entry["dataset_hash"])[:12])
+        ax.set_title(f"{task} · data {', '.join(sorted(hashes))}", fontsize=9)
+        ax.set_xlabel("training step")
+        ax.set_ylabel("normalised score")
+        ax.legend(fontsize=7)
+    for ax in list(axes.flat)[len(tasks) :]:
+        ax.set_visible(False)
+    footer = f"mean ± std over seeds (n); code {', '.join(summary['code_versions'])}"
+    footer = textwrap.fill(footer, width=int(40 * columns))  # long version lists wrap
+    fig.text(0.01, 0.005, footer, fontsize=6, color="grey", va="bottom")
+    fig.tight_layout(rect=(0, 0.015 * (1 + footer.count("\n")) + 0.01, 1, 1))
+    with atomic_path(path) as tmp:
+        fig.savefig(tmp, dpi=110, format="png")
+    plt.close(fig)
+
+
+# The paper's tables: Gym locomotion (Table 1), then Maze2D and Adroit (Table 3).
+_FAMILY_ORDER = ("locomotion", "maze2d", "adroit")
+_REGISTRY_ORDER = {name: i for i, name in enumerate(TASKS)}
+
+
+def _family(task: str) -> str:
+    return TASKS[task].family if task in TASKS else "other"
+
+
+def _task_order(task: str) -> tuple[int, int, str]:
+    """The paper's order: by family as in its tables, then the registry's order."""
+    family = _family(task)
+    rank = _FAMILY_ORDER.index(family) if family in _FAMILY_ORDER else len(_FAMILY_ORDER)
+    return rank, _REGISTRY_ORDER.get(task, len(_REGISTRY_ORDER)), task
+
+
+def format_table(summary: dict[str, Any]) -> str:
+    methods, tasks, table = summary["methods"], summary["tasks"], summary["table"]
+    families = list(dict.fromkeys(_family(task) for task in tasks))
+    lines: list[str] = []
+    for which, title in (("last", "last checkpoint"), ("best", "best checkpoint")):
+        lines += [
+            f"Normalised score, {title} (mean ± std over seeds; 10 episodes per checkpoint):",
+            "",
+            "| task | " + " | ".join(methods) + " |",
+            "|" + "---|" * (len(methods) + 1),
+        ]
+        for family in families:  # one block and one Sum per family, as in the paper
+            sums = dict.fromkeys(methods, 0.0)
+            complete = dict.fromkeys(methods, True)
+            for task in (t for t in tasks if _family(t) == family):
+                cells = []
+                for method in methods:
+                    entry = table[task].get(method)
+                    if entry is None:
+                        cells.append("–")
+                        complete[method] = False
+                        continue
+                    sums[method] += entry[which]["mean"]
+                    seeds = len(entry["seeds"])
+                    spread = f" ± {entry[which]['std']:.1f}" if seeds > 1 else ""  # 1 seed: none
+                    cells.append(f"{entry[which]['mean']:.1f}{spread} ({seeds})")
+                lines.append(f"| {task} | " + " | ".join(cells) + " |")
+            label = "**Sum**" if len(families) == 1 else f"**Sum, {family}**"
+            lines.append(
+                f"| {label} | "
+                + " | ".join(f"{sums[m]:.1f}" if complete[m] else "–" for m in methods)
+                + " |"
+            )
+        lines.append("")
+    lines += [
+        "(n) = seeds. Wall time per cell, mean (train + evaluation of every checkpoint; "
+        "where a later invocation reused a trained run, its training time is the run's "
+        "`train_summary.json` — its last training segment; (k of n): known for k of the "
+        "n seeds; – where unknown):",
+        "",
+    ]
+    lines += ["| task | method | train s | eval s | dataset hash |", "|---|---|---|---|---|"]
+    local = False
+    for task in tasks:
+        for method, entry in table[task].items():
+            local = local or entry.get("label") == LOCAL_LABEL
+            lines.append(
+                f"| {task} | {method} | {_train_seconds(entry)} "
+                f"| {entry['eval_wall_s']:.0f} "
+                f"| `{str(entry['dataset_hash'])[:12]}` |"
+            )
+    lines.append("")
+    if local:
+        lines.append(
+            "Scores on locally built D4RL-style data are comparable inside doctor-rl only, "
+            "not with published D4RL numbers."
+        )
+        lines.append("")
+    m = summary["machine"]
+    lines.append(
+        f"Machine: {m.get('processor')}, {m.get('cpu_count')} CPUs"
+        + (f", {m['gpu']}" if m.get("gpu") else "")
+        + f"; code {', '.join(summary['code_versions'])}."
+    )
+    for entry in summary["commands"]:
+        wall = "stopped before the end" if entry["wall_s"] is None else f"{entry['wall_s']} s"
+        lines.append(f"Command: `{entry['command']}` ({entry['cells']} cells, {wall})")
+    return "\n".join(lines) + "\n"
+
+
+def hashes_by_task(
+    paths: Sequence[Path], results: Sequence[dict[str, Any]]
+) -> dict[str, dict[str, list[str]]]:
+    """task → dataset content hash → the cell files that hold it."""
+    by_task: dict[str, dict[str, list[str]]] = {}
+    for path, result in zip(paths, results, strict=True):
+        task, recorded = result["cell"]["task"], result["dataset"]["content_hash"]
+        by_task.setdefault(task, {}).setdefault(recorded, []).append(path.name)
+    return by_task
+
+
+def where_trained(hashes: dict[str, list[str]]) -> str:
+    return "; ".join(f"{h[:12]}… in {', '.join(names)}" for h, names in hashes.items())
