@@ -166,7 +166,7 @@ def passes(doctor: Trainer, mtm: Trainer, repeats: int) -> dict[str, object]:
     out: dict[str, object] = {}
     doctor.model.train()
     for part, fn in (("recon", recon), ("value", value), ("target", bootstrap)):
-        with torch.autocast("cpu", dtype=torch.bfloat16, enabled=config.bf16):
+        with torch.autocast("cpu", dtype=torch.bfloat16, enabled=config.runtime.bf16):
             with FlopCounterMode(display=False) as counter:
                 fn()
             out[f"{part}_gflop"] = counter.get_total_flops() / 1e9

@@ -39,7 +39,7 @@ def test_method_trains_resumes_loads_and_acts(
     assert summary["steps"] == config.steps
     assert all(np.isfinite(v) for v in summary["final"].values())
     cut = Trainer(config, tmp_path / "cut", dataset=tiny_maze, progress=False)
-    cut.train(until=config.checkpoint_every)
+    cut.train(until=config.runtime.checkpoint_every)
     resumed = Trainer(config, tmp_path / "cut", dataset=tiny_maze, progress=False)
     resumed.train(resume=True)
     for a, b in zip(

@@ -11,7 +11,7 @@ import pytest
 import torch
 from safetensors.torch import load_file
 
-from doctor_rl.config import TrainConfig, preset
+from doctor_rl.config import RUNTIME_FIELDS, TrainConfig, preset
 from doctor_rl.data.dataset import EpisodeDataset
 from doctor_rl.doctor import Doctor, joint_loss
 from doctor_rl.model import inference_view
@@ -252,8 +252,15 @@ def test_config_refuses_bad_values_where_it_is_built(
     with pytest.raises(ValueError, match=message):
         preset("tiny", **{field: value})
     # From JSON, the type check may answer first ("lr must be a finite number, got NaN").
-    with pytest.raises(ValueError, match=rf"config: {field} must be"):
-        TrainConfig.from_dict(preset("tiny").to_dict() | {field: value})
+    data = preset("tiny").to_dict()
+    if field in RUNTIME_FIELDS:  # in config.json these sit in "runtime"
+        data["runtime"][field] = value
+        where = rf"config: runtime: (runtime\.)?{field} must be"
+    else:
+        data[field] = value
+        where = rf"config: {field} must be"
+    with pytest.raises(ValueError, match=where):
+        TrainConfig.from_dict(data)
 
 
 def test_cli_train_refuses_an_unknown_value_design_in_one_line(tmp_path: Path) -> None:

@@ -1,6 +1,7 @@
 """Configuration of a Doctor run, and the presets ``paper``, ``cpu`` and ``tiny``.
 
-One dataclass with a comment on every field; a run stores it as ``config.json`` and
+One dataclass with a comment on every field (the model's sizes in ``model``, how the
+run is executed and logged in ``runtime``); a run stores it as ``config.json`` and
 everything about the run can be rebuilt from it. Presets differ only in sizes and
 budgets; task-family defaults (context length, expectile) come from paper D.2.
 """
@@ -14,7 +15,7 @@ from pathlib import Path
 from typing import Any, Literal, get_args
 
 from doctor_rl.files import write_json
-from doctor_rl.records import from_record, read_json_object
+from doctor_rl.records import RecordError, from_record, read_json_object
 from doctor_rl.tasks import Family, get_task
 
 Method = Literal["doctor", "mtm", "dt"]
@@ -67,6 +68,43 @@ class ModelConfig:
 
 
 @dataclass
+class RuntimeConfig:
+    """How a run is executed, saved and logged, apart from what it learns. ``threads``,
+    ``keep_checkpoints``, ``log_every`` and ``tensorboard`` may change when a run is
+    resumed; ``device`` and ``bf16`` change the arithmetic, and ``checkpoint_every``
+    where a resume can start, so those stay as the run began."""
+
+    device: str = "cpu"  # torch device; bit-identical resume is only promised on CPU
+    threads: int | None = None  # torch threads; None: torch's default
+    bf16: bool = True  # bf16 autocast on CPU (1.5–2× faster at width 512 here)
+    checkpoint_every: int = 1000  # steps between checkpoints (and one at the end)
+    # Newest checkpoints a run keeps (older ones are deleted as new ones are saved);
+    # 0 keeps every one (the benchmark does: it evaluates each for its learning curves).
+    keep_checkpoints: int = 3
+    log_every: int = 50  # steps between CSV / TensorBoard rows
+    tensorboard: bool = False  # also write TensorBoard logs (needs the tensorboard extra)
+
+    def __post_init__(self) -> None:
+        for name in ("checkpoint_every", "log_every"):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, int) or value < 1:
+                raise ValueError(f"runtime.{name} must be a positive integer, got {value!r}")
+        keep = self.keep_checkpoints
+        if isinstance(keep, bool) or not isinstance(keep, int) or keep < 0:
+            raise ValueError(
+                f"runtime.keep_checkpoints must be 0 (keep all) or a positive integer, got {keep!r}"
+            )
+        if self.threads is not None and self.threads < 1:
+            raise ValueError(
+                f"runtime.threads must be a positive integer or None, got {self.threads!r}"
+            )
+
+
+RUNTIME_FIELDS = tuple(f.name for f in dataclasses.fields(RuntimeConfig))
+RESUME_MAY_CHANGE = ("threads", "keep_checkpoints", "log_every", "tensorboard")
+
+
+@dataclass
 class TrainConfig:
     task: str = "maze2d-umaze"  # task name from the registry
     method: Method = "doctor"  # doctor; mtm (no TD loss, no double check); dt (baselines/dt.py)
@@ -110,17 +148,9 @@ class TrainConfig:
     # Reconstruction loss over "all" valid tokens (MTM) or only the "masked" ones.
     recon_loss: ReconLoss = "all"
     state_std_floor: float = 1e-3  # lower bound on the state std used for z-scoring
-    bf16: bool = True  # bf16 autocast on CPU (1.5–2× faster at width 512 here)
-    threads: int | None = None  # torch threads; None: torch's default
-    device: str = "cpu"  # torch device; bit-identical resume is only promised on CPU
     seed: int = 0  # seeds the sampler, masks, initialisation and dropout
-    checkpoint_every: int = 1000  # steps between checkpoints (and one at the end)
-    # Newest checkpoints a run keeps (older ones are deleted as new ones are saved);
-    # 0 keeps every one (the benchmark does: it evaluates each for its learning curves).
-    keep_checkpoints: int = 3
-    log_every: int = 50  # steps between CSV / TensorBoard rows
-    tensorboard: bool = False  # also write TensorBoard logs (needs the tensorboard extra)
     model: ModelConfig = field(default_factory=ModelConfig)
+    runtime: RuntimeConfig = field(default_factory=RuntimeConfig)
 
     def __post_init__(self) -> None:
         """Enumerated fields, counts, rates and the mask settings are checked here, where
@@ -147,18 +177,10 @@ class TrainConfig:
                 raise ValueError(f"{name} must be one of {', '.join(allowed)}, got {value!r}")
         if not (math.isfinite(self.discount) and 0.0 < self.discount <= 1.0):
             raise ValueError(f"discount must be in (0, 1], got {self.discount}")
-        for name in ("batch_size", "steps", "checkpoint_every", "log_every", "td_steps"):
+        for name in ("batch_size", "steps", "td_steps"):
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, int) or value < 1:
                 raise ValueError(f"{name} must be a positive integer, got {value!r}")
-        keep = self.keep_checkpoints
-        if isinstance(keep, bool) or not isinstance(keep, int) or keep < 0:
-            raise ValueError(
-                f"keep_checkpoints must be 0 (keep all) or a positive integer, "
-                f"got {self.keep_checkpoints!r}"
-            )
-        if self.threads is not None and self.threads < 1:
-            raise ValueError(f"threads must be a positive integer or None, got {self.threads!r}")
         for name in ("lr", "value_lr", "grad_clip", "target_ema"):
             value = getattr(self, name)
             if not (math.isfinite(value) and value > 0):
@@ -176,8 +198,9 @@ class TrainConfig:
     @classmethod
     def from_dict(cls, data: dict[str, Any], where: str = "config") -> TrainConfig:
         """A config from its JSON form, every field checked against its type (a run
-        folder's ``config.json`` is user input: ``where`` names it in errors)."""
-        return from_record(cls, data, where, retired=RETIRED_FIELDS)
+        folder's ``config.json`` is user input: ``where`` names it in errors). A 0.2.0
+        config, with the runtime settings at the top level, is read into ``runtime``."""
+        return from_record(cls, _migrate(data, where), where, retired=RETIRED_FIELDS)
 
     def save(self, path: Path) -> None:
         write_json(path, self.to_dict())
@@ -185,6 +208,22 @@ class TrainConfig:
     @classmethod
     def load(cls, path: Path) -> TrainConfig:
         return cls.from_dict(read_json_object(path), str(path))
+
+
+def _migrate(data: dict[str, Any], where: str) -> dict[str, Any]:
+    """0.2.0 kept the runtime settings beside the hyper-parameters; they now sit in
+    ``runtime``. A record with them in both places is refused (which would count?)."""
+    flat = [name for name in RUNTIME_FIELDS if name in data]
+    if not flat:
+        return data
+    if "runtime" in data:
+        raise RecordError(
+            f"{where}: {flat[0]} is given at the top level and a runtime object is given too; "
+            f"since 0.3 {', '.join(RUNTIME_FIELDS)} belong in runtime only"
+        )
+    data = dict(data)
+    data["runtime"] = {name: data.pop(name) for name in flat}
+    return data
 
 
 def preset(
@@ -209,7 +248,7 @@ def preset(
             lr=1e-4,
             weight_decay=1e-4,
             warmup_steps=10_000,
-            bf16=False,
+            runtime=RuntimeConfig(bf16=False),
             model=ModelConfig(width=128, encoder_layers=2, decoder_layers=1, heads=1),
         )
         return _apply(config, overrides)
@@ -224,8 +263,7 @@ def preset(
             batch_size=64,
             steps=5000,
             warmup_steps=500,
-            checkpoint_every=1000,
-            bf16=False,
+            runtime=RuntimeConfig(bf16=False, checkpoint_every=1000),
             model=ModelConfig(width=128, heads=4, dropout=0.0, value_width=128),
         )
     elif name == "tiny":
@@ -235,9 +273,7 @@ def preset(
             batch_size=8,
             steps=6,
             warmup_steps=2,
-            checkpoint_every=3,
-            log_every=1,
-            bf16=False,
+            runtime=RuntimeConfig(bf16=False, checkpoint_every=3, log_every=1),
             model=ModelConfig(
                 width=32, encoder_layers=1, decoder_layers=1, heads=2, dropout=0.1, value_width=32
             ),
@@ -249,11 +285,16 @@ def preset(
 
 
 def _apply(config: TrainConfig, overrides: dict[str, Any]) -> TrainConfig:
+    """``overrides``: TrainConfig fields, a ``model`` dict of ModelConfig fields, and
+    runtime fields by their own names (``threads=1``), as the CLI and sweeps pass them."""
     overrides = dict(overrides)
     model_overrides = overrides.pop("model", None)
+    runtime_overrides = {k: overrides.pop(k) for k in RUNTIME_FIELDS if k in overrides}
     config = dataclasses.replace(config, **overrides)
     if model_overrides:
         config.model = dataclasses.replace(config.model, **model_overrides)
+    if runtime_overrides:
+        config.runtime = dataclasses.replace(config.runtime, **runtime_overrides)
     return config
 
 

@@ -24,7 +24,7 @@ from doctor_rl.checkpoint import (
     prune_checkpoints,
     save_checkpoint,
 )
-from doctor_rl.config import TrainConfig
+from doctor_rl.config import RESUME_MAY_CHANGE, TrainConfig
 from doctor_rl.data.dataset import EpisodeDataset
 from doctor_rl.data.normalization import Normalization
 from doctor_rl.data.sampler import WindowSampler
@@ -98,6 +98,16 @@ def truncate_csv(path: Path, column: str, last: int) -> None:
             writer.writerows(kept)
 
 
+def _resume_fixed(config: TrainConfig) -> dict[str, Any]:
+    """The settings a resumed run must share with the run it continues, by name
+    (``runtime.device``); the step budget and RESUME_MAY_CHANGE are left out."""
+    data = config.to_dict()
+    runtime = data.pop("runtime")
+    data.pop("steps")
+    data.update({f"runtime.{k}": v for k, v in runtime.items() if k not in RESUME_MAY_CHANGE})
+    return data
+
+
 class Trainer:
     def __init__(
         self,
@@ -112,8 +122,8 @@ class Trainer:
         self.config = config
         self.run_dir = Path(run_dir)
         self.progress = progress
-        if config.threads is not None:
-            torch.set_num_threads(config.threads)
+        if config.runtime.threads is not None:
+            torch.set_num_threads(config.runtime.threads)
         if dataset is None:
             from doctor_rl.data.loaders import load
 
@@ -129,7 +139,7 @@ class Trainer:
             dataset, self.context, seed=config.seed, return_discount=config.discount
         )
         self.mask_rng = np.random.default_rng([config.seed, 1])
-        self.device = torch_device(config.device, "config.device")
+        self.device = torch_device(config.runtime.device, "config.runtime.device")
         self.method = get_method(config.method)
         self.model, self.target, self.optimizers = build_model(
             config, dataset.obs_dim, dataset.act_dim, self.context
@@ -155,14 +165,7 @@ class Trainer:
         if existing is not None:
             saved = TrainConfig.load(self.run_dir / "config.json")
             # What a resume may change: the budget and how the run is executed / logged.
-            free = {
-                "steps": 0,
-                "threads": None,
-                "tensorboard": False,
-                "log_every": 0,
-                "keep_checkpoints": 0,
-            }
-            before, now = {**saved.to_dict(), **free}, {**self.config.to_dict(), **free}
+            before, now = _resume_fixed(saved), _resume_fixed(self.config)
             if before != now:
                 differ = "; ".join(
                     f"{k}: {before.get(k)!r} in the run, {now.get(k)!r} asked"
@@ -214,7 +217,7 @@ class Trainer:
                 "mask_rng": dict(self.mask_rng.bit_generator.state),
             },
         )
-        prune_checkpoints(self.run_dir, self.config.keep_checkpoints)
+        prune_checkpoints(self.run_dir, self.config.runtime.keep_checkpoints)
         return folder
 
     # ------------------------------------------------------------------ for fine-tuning
@@ -251,7 +254,7 @@ class Trainer:
             )
         ).to(self.device)
         self.model.train()
-        with torch.autocast(self.device.type, dtype=torch.bfloat16, enabled=config.bf16):
+        with torch.autocast(self.device.type, dtype=torch.bfloat16, enabled=config.runtime.bf16):
             losses = self.method.loss(
                 self.model, self.target, batch, visible, config, self.expectile
             )
@@ -288,7 +291,7 @@ class Trainer:
             while self.step < stop:
                 last = self.train_step()
                 window_steps += 1
-                if self.step % config.log_every == 0 or self.step == stop:
+                if self.step % config.runtime.log_every == 0 or self.step == stop:
                     now = time.perf_counter()
                     rate = window_steps / max(now - window_start, 1e-9)
                     window_start, window_steps = now, 0
@@ -309,7 +312,7 @@ class Trainer:
                         )
                 if bar is not None:
                     bar.update(1)
-                if self.step % config.checkpoint_every == 0 and self.step < stop:
+                if self.step % config.runtime.checkpoint_every == 0 and self.step < stop:
                     self.save()
             folder = self.save()
         finally:
@@ -352,7 +355,7 @@ class Trainer:
         return tqdm(total=self.config.steps, initial=self.step, desc="train", unit="step")
 
     def _tensorboard(self) -> Any:
-        if not self.config.tensorboard:
+        if not self.config.runtime.tensorboard:
             return None
         try:
             from torch.utils.tensorboard import SummaryWriter

@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Annotated, Any
+from typing import TYPE_CHECKING, Annotated, Any
 
 import typer
 
@@ -13,7 +13,17 @@ from doctor_rl.cli._common import (
     app,
 )
 
+if TYPE_CHECKING:
+    from doctor_rl.config import TrainConfig
+
 _PRESET_SIZE_FIELDS = ("model", "batch_size", "context", "warmup_steps", "checkpoint_every")
+
+
+def _setting(config: TrainConfig, name: str) -> Any:
+    """A field of ``config`` by its option name (runtime settings live in ``runtime``)."""
+    from doctor_rl.config import RUNTIME_FIELDS
+
+    return getattr(config.runtime if name in RUNTIME_FIELDS else config, name)
 
 
 @app.command("train")
@@ -68,13 +78,13 @@ def train(
         # (it was silently ignored: `--resume --task other` went on training the old task).
         config = TrainConfig.load(run_dir / "config.json")
         contradicted = [
-            f"--{key.replace('_', '-')} {value} (the run's: {getattr(config, key)})"
+            f"--{key.replace('_', '-')} {value} (the run's: {_setting(config, key)})"
             for key, value in chosen.items()
-            if value is not None and value != getattr(config, key)
+            if value is not None and value != _setting(config, key)
         ]
         if preset_name is not None:
             sizes = preset(preset_name, task=config.task, method=config.method)
-            if any(getattr(sizes, key) != getattr(config, key) for key in _PRESET_SIZE_FIELDS):
+            if any(_setting(sizes, k) != _setting(config, k) for k in _PRESET_SIZE_FIELDS):
                 contradicted.append(f"--preset {preset_name} (the run's sizes are not its)")
         if contradicted:
             raise ValueError(
@@ -84,7 +94,7 @@ def train(
         if steps is not None:
             config.steps = steps
         if threads is not None:
-            config.threads = threads
+            config.runtime.threads = threads
     else:
         overrides: dict[str, Any] = {"seed": 0 if seed is None else seed, "dataset": dataset}
         for key in ("discount", "value_design", "td_steps", "bf16", "device"):

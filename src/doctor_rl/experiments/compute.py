@@ -102,7 +102,11 @@ def run_compute(
     for method in METHODS:
         base = method_config(preset_name, task, method)
         for batch in dict.fromkeys([*batch_sizes, base.batch_size]):
-            config = dataclasses.replace(base, batch_size=batch, device=device)
+            config = dataclasses.replace(
+                base,
+                batch_size=batch,
+                runtime=dataclasses.replace(base.runtime, device=device),
+            )
             trainer = Trainer(config, out, dataset=data, progress=False)  # writes nothing
             timing = _timed(trainer.train_step, repeats, warmup)
             rows.append({"method": method, "what": "train step", "batch": batch, **timing})
@@ -128,7 +132,7 @@ def run_compute(
         "preset": preset_name,
         "model": dataclasses.asdict(reference.model),
         "context": reference.resolved_context(),
-        "bf16_training": reference.bf16,
+        "bf16_training": reference.runtime.bf16,
         "bf16_inference": DoubleCheckConfig().bf16,
         "device": device,
         "rows": rows,

@@ -62,7 +62,9 @@ class FineTuner:
                 f"(content hash {dataset.content_hash()[:12]} ≠ {recorded[:12]})"
             )
         self.dataset = dataset
-        overrides: dict[str, Any] = {"threads": config.threads}
+        overrides: dict[str, Any] = {
+            "runtime": dataclasses.replace(offline_config.runtime, threads=config.threads)
+        }
         if config.batch_size is not None:
             overrides["batch_size"] = config.batch_size
         self.train_config = dataclasses.replace(offline_config, **overrides)

@@ -23,7 +23,7 @@ def fused(config: TrainConfig) -> bool:
     """One fused kernel per optimizer step instead of a loop over the tensors (CPU and
     CUDA: 36 → 10 ms at width 512). The update is Adam's either way; only the order of
     floating-point operations differs, and it is deterministic, so resume stays exact."""
-    return torch.device(config.device).type in ("cpu", "cuda")
+    return torch.device(config.runtime.device).type in ("cpu", "cuda")
 
 
 def adamw(parameters: Any, config: TrainConfig) -> torch.optim.AdamW:

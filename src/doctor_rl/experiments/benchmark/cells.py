@@ -104,10 +104,10 @@ def _train_d3rlpy(cell: Cell, run_dir: Path) -> tuple[Any, None, list[Path]]:
         method=cell.method,
         seed=cell.seed,
         steps=ours.steps,
-        checkpoint_every=ours.checkpoint_every,
+        checkpoint_every=ours.runtime.checkpoint_every,
         dataset=ours.dataset,
-        threads=ours.threads,
-        device=ours.device,
+        threads=ours.runtime.threads,
+        device=ours.runtime.device,
     )
     if not final_checkpoint(config, run_dir).exists():  # (loading the data only when needed)
         dataset = load_dataset(config.dataset or config.task, task=config.task)
