@@ -23,6 +23,7 @@ import numpy as np
 import doctor_rl
 from _diag import play_double_check, write_run_result
 from doctor_rl.double_check import DoubleCheckConfig
+from doctor_rl.experiments import controls  # noqa: F401  (registers the "shifted" windows)
 
 
 def _floats(text: str) -> list[float]:
@@ -48,7 +49,7 @@ def main() -> None:
                 check = DoubleCheckConfig(
                     num_candidates=args.num_candidates,
                     return_window_fraction=fraction,
-                    candidate_history=history,  # type: ignore[arg-type]
+                    candidate_history=history,
                 )
                 spread, q_std, corr = [], [], []
                 for _, chosen, _ in play_double_check(agent, factor * best, check, args.steps):

@@ -20,6 +20,7 @@ import numpy as np
 import doctor_rl
 from _diag import play_double_check, write_run_result
 from doctor_rl.double_check import DoubleCheckConfig
+from doctor_rl.experiments import controls  # noqa: F401  (registers the "shifted" windows)
 
 
 def main() -> None:

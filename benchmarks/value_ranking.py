@@ -31,6 +31,7 @@ from scipy.stats import spearmanr
 import doctor_rl
 from doctor_rl.double_check import DoubleCheckConfig
 from doctor_rl.envs import make_env
+from doctor_rl.experiments import controls  # noqa: F401  (registers the "shifted" windows)
 from doctor_rl.files import write_json
 from doctor_rl.history import ReturnConditionedHistory
 from doctor_rl.provenance import code_version

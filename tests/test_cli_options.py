@@ -108,8 +108,8 @@ def test_bad_numbers_are_refused_in_one_line_and_leave_nothing(
         ("return_window", float("nan"), "a finite number > 0"),
         ("return_window", -1.0, "a finite number > 0"),
         ("beta", float("inf"), "finite and ≥ 0"),
-        ("mode", "best", "one of alignment"),
-        ("candidate_history", "all", "one of current"),
+        ("mode", "best", "one of the registered rules alignment"),
+        ("candidate_history", "all", "one of the registered windows current"),
     ],
 )
 def test_double_check_config_refuses_bad_values(field: str, value: object, allowed: str) -> None:

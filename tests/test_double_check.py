@@ -18,6 +18,7 @@ from doctor_rl.data.dataset import EpisodeDataset
 from doctor_rl.double_check import BatchedDoctorPolicy, DoubleCheckConfig, candidate_return_windows
 from doctor_rl.envs import make_env
 from doctor_rl.evaluate import evaluate, evaluate_targets
+from doctor_rl.experiments.controls import selection_mode
 from doctor_rl.train import Trainer
 
 
@@ -76,9 +77,7 @@ def test_offset_mode_takes_the_candidate_asked_for_target_plus_offset(
     target = 5.0
     policy = agent.batched_policy(
         np.full(3, target),
-        DoubleCheckConfig(
-            num_candidates=32, mode="offset", return_window=2.0, target_offset=offset
-        ),
+        DoubleCheckConfig(num_candidates=32, mode=f"offset{offset:+g}", return_window=2.0),
         seed=3,
     )
     env = make_env(agent.task)
@@ -94,8 +93,12 @@ def test_offset_mode_takes_the_candidate_asked_for_target_plus_offset(
         picked = returns[np.arange(3), chosen]
         assert np.all(np.abs(picked - wanted) < 0.5), picked  # 32 draws in ±2
         policy.observe(np.array([0.0, 1.0, 2.0]))  # three different next targets
-    with pytest.raises(ValueError, match="only used by mode 'offset'"):
-        DoubleCheckConfig(mode="alignment", target_offset=1.0)
+    with pytest.raises(ValueError, match="'offset' needs a finite number"):
+        DoubleCheckConfig(mode="offset")
+    with pytest.raises(ValueError, match="'alignment' takes no argument"):
+        DoubleCheckConfig(mode="alignment+1")
+    with pytest.raises(ValueError, match="--offset is only used by --mode offset"):
+        selection_mode("alignment", 1.0)
 
 
 def test_target_update_and_sliding_window(agent: Agent) -> None:
@@ -138,7 +141,7 @@ def test_candidate_windows_current_and_shifted(gamma: float) -> None:
     for j in range(p):  # the same rewards link consecutive return tokens
         np.testing.assert_allclose(tokens[:, j], steps[:, j] + gamma * tokens[:, j + 1], rtol=1e-5)
     with pytest.raises(ValueError, match="candidate_history"):
-        candidate_return_windows(returns, candidates, target, p, scale, gamma, "all")  # type: ignore[arg-type]
+        candidate_return_windows(returns, candidates, target, p, scale, gamma, "all")
 
 
 def test_shifted_candidates_change_q_only_past_the_first_step(agent: Agent) -> None:
@@ -283,7 +286,7 @@ def test_cli_train_and_eval(minari_root: Path, tmp_path: Path) -> None:
     names = {p.name for p in (run / "eval").iterdir()}
     assert {"target_4_seed0_N3_offset+2.json", "target_4_seed0_N3_offset-2.json"} <= names
     misused = runner.invoke(app, [*control[:-2], "--offset", "2"])  # mode alignment
-    assert misused.exit_code == 2 and "only used by mode 'offset'" in misused.output
+    assert misused.exit_code == 2 and "only used by --mode offset" in misused.output
 
 
 def test_quickstart_on_maze2d_writes_table_and_plot(minari_root: Path, tmp_path: Path) -> None:
@@ -385,3 +388,30 @@ def test_ended_episodes_cost_nothing_and_change_no_other_episode(agent: Agent, m
     # Both policies share the agent's model: its calls alternate, all-computing first.
     assert rows[0::2] == [32] * 10
     assert rows[1::2] == [32] * 3 + [24] * 3 + [16] * 4
+
+
+def test_the_core_knows_the_papers_rules_and_the_controls_come_with_the_experiments() -> None:
+    """Without doctor_rl.experiments.controls the double check offers what the paper
+    and the released code use; asking for a control says where it lives (issue 24)."""
+    import subprocess
+    import sys
+
+    probe = (
+        "from doctor_rl.double_check import DoubleCheckConfig\n"
+        "for mode in ('alignment', 'max', 'boltzmann'): DoubleCheckConfig(mode=mode)\n"
+        "for field, value in (('mode', 'random'), ('candidate_history', 'shifted')):\n"
+        "    try:\n"
+        "        DoubleCheckConfig(**{field: value})\n"
+        "    except ValueError as error:\n"
+        "        print(error)\n"
+        "import doctor_rl.experiments.controls\n"
+        "DoubleCheckConfig(mode='random', candidate_history='shifted')\n"
+        "print('registered')\n"
+    )
+    done = subprocess.run(
+        [sys.executable, "-c", probe], capture_output=True, text=True, check=True, timeout=120
+    )
+    lines = done.stdout.splitlines()
+    assert len(lines) == 3 and lines[-1] == "registered", done.stdout
+    assert all("doctor_rl.experiments.controls" in line for line in lines[:2]), lines
+    assert "alignment, max, boltzmann" in lines[0] and "current" in lines[1], lines

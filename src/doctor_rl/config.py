@@ -21,8 +21,6 @@ from doctor_rl.tasks import Family, get_task
 Method = Literal["doctor", "mtm", "dt"]
 ValueDesign = Literal["causal", "paper", "iql"]
 ValueEnd = Literal["episode", "termination"]
-SelectionMode = Literal["alignment", "max", "boltzmann", "random", "offset"]
-CandidateHistory = Literal["current", "shifted"]  # see DoubleCheckConfig.candidate_history
 ReconLoss = Literal["all", "masked"]
 
 # Fields older versions wrote to config.json, with why they went (a clear refusal on load).

@@ -6,9 +6,13 @@ return token, get N candidate actions from one reconstruction pass and their q
 from the value head, execute ``argmin_i |q_i − R_t|`` (Eq. 8, ``alignment``) or
 ``argmax_i q_i`` (``max``, what the released code runs), or draw ``i`` with
 probability ``∝ exp(β q_i)`` (``boltzmann``, Eq. 9: online exploration, q on the
-normalised value scale) — or, as controls that ignore q, a uniform draw
-(``random``) or the candidate asked for closest to ``R_t + c`` (``offset``) — then
-update the target ``R_{t+1} = (R_t − r_t) / γ``.
+normalised value scale), then update the target ``R_{t+1} = (R_t − r_t) / γ``.
+
+The selection rule and the candidate windows are looked up by name in two small
+registries (:func:`register_selection_rule`, :func:`register_candidate_windows`). The
+core registers what the paper and the released code use; the experiments' controls
+(a uniform draw, "ask for R + c", windows whose past return tokens move with the
+candidate) live in :mod:`doctor_rl.experiments.controls`.
 
 All candidates of all environments go through the model as one batch. The
 current step sits at window position ``p = min(t, K − 1)``; early in an episode
@@ -19,13 +23,14 @@ the inference view the model is trained on.
 from __future__ import annotations
 
 import math
+import re
+from collections.abc import Callable, Sequence
 from dataclasses import asdict, dataclass
-from typing import Any, get_args
+from typing import Any
 
 import numpy as np
 import torch
 
-from doctor_rl.config import CandidateHistory, SelectionMode
 from doctor_rl.data.normalization import Normalization
 from doctor_rl.doctor import Doctor
 from doctor_rl.history import ReturnConditionedHistory
@@ -37,19 +42,17 @@ class DoubleCheckConfig:
     num_candidates: int = 300  # N (paper: 300); 1 turns the double check off (MTM's evaluation)
     return_window: float | None = None  # δ in return units; None: fraction × dataset max
     return_window_fraction: float = 0.05  # paper: δ = 5% of the dataset's max return
-    mode: SelectionMode = "alignment"  # argmin |q − R| (paper), argmax q (released code), or
-    # boltzmann: draw i ∝ exp(β q_i / return scale) (Eq. 9, the online explorer), or
-    # random: draw i uniformly, ignoring q (the control: what the candidates alone do), or
-    # offset: the candidate asked for closest to R_t + target_offset, ignoring q (the
-    # control for a constant bias: does q's choice know more than "ask for a bit more"?)
-    target_offset: float = 0.0  # return units; used by mode "offset" only
+    # A registered selection rule: alignment = argmin |q − R| (paper), max = argmax q
+    # (released code), boltzmann = draw i ∝ exp(β q_i / return scale) (Eq. 9, the
+    # online explorer); the controls of doctor_rl.experiments.controls add random and
+    # offset±c (a rule with an argument is named with it: "offset+13").
+    mode: str = "alignment"
     beta: float = 100.0  # β of the Boltzmann selection, on the normalised value scale (paper)
     values: bool = True  # compute q (False: MTM, which has no value head; needs N = 1)
-    # what a candidate's return changes in its window: "current" (only the current
-    # return token, the past ones keep the history's targets) or "shifted" (the past
-    # return tokens move with it, γ^(p−j) · (R_i − R_t) at position j, so every window
-    # is a consistent return-to-go sequence, as in the training data)
-    candidate_history: CandidateHistory = "current"
+    # What a candidate's return changes in its window, a registered name: "current"
+    # (only the current return token; the past ones keep the history's targets). The
+    # control "shifted" is in doctor_rl.experiments.controls.
+    candidate_history: str = "current"
     # bf16 autocast of the reconstruction pass that proposes the N actions (≈ 1.5–2×
     # faster at N ≥ 32 here). Off by default: bf16 rounds the candidate actions to ≈ 3
     # digits, more than ±δ moves them, so their differences become rounding noise
@@ -60,11 +63,9 @@ class DoubleCheckConfig:
         def refuse(field: str, value: object, allowed: str) -> None:
             raise ValueError(f"DoubleCheckConfig.{field} must be {allowed}, got {value!r}")
 
-        if self.mode not in get_args(SelectionMode):
-            refuse("mode", self.mode, f"one of {', '.join(get_args(SelectionMode))}")
-        if self.candidate_history not in get_args(CandidateHistory):
-            choices = ", ".join(get_args(CandidateHistory))
-            refuse("candidate_history", self.candidate_history, f"one of {choices}")
+        selection_rule(self.mode)  # refuses an unknown rule, naming the registered ones
+        if self.candidate_history not in _WINDOWS:
+            refuse("candidate_history", self.candidate_history, _known(_WINDOWS, "windows"))
         if isinstance(self.num_candidates, bool) or self.num_candidates < 1:
             refuse("num_candidates", self.num_candidates, "an integer ≥ 1")
         if self.return_window is not None and not (
@@ -75,16 +76,8 @@ class DoubleCheckConfig:
             refuse("return_window_fraction", self.return_window_fraction, "finite and ≥ 0")
         if not (math.isfinite(self.beta) and self.beta >= 0):
             refuse("beta", self.beta, "finite and ≥ 0")
-        if not math.isfinite(self.target_offset):
-            refuse("target_offset", self.target_offset, "a finite number")
         if not self.values and self.num_candidates != 1:
             raise ValueError("without values (MTM) there is nothing to choose by: use N = 1")
-        if self.target_offset != 0 and self.mode != "offset":
-            raise ValueError(f"target_offset is only used by mode 'offset', not {self.mode!r}")
-
-    def selection_tag(self) -> str:
-        """The selection rule as result files name it: the mode, and the offset with it."""
-        return f"offset{self.target_offset:+g}" if self.mode == "offset" else self.mode
 
     def delta(self, normalization: Normalization) -> float:
         if self.return_window is not None:
@@ -95,6 +88,106 @@ class DoubleCheckConfig:
         return asdict(self)
 
 
+# ---------------------------------------------------------------------- registries
+@dataclass(frozen=True)
+class Choice:
+    """What a selection rule sees, for the R environments computed this step: ``q``
+    (R, N) in return units, the candidates' returns (R, N), the current targets (R,),
+    each environment's own random stream, β, the return scale and the rule's argument
+    (the ``c`` of ``offset+c``; None for a rule without one)."""
+
+    q: np.ndarray
+    candidates: np.ndarray
+    target: np.ndarray
+    rngs: Sequence[np.random.Generator]
+    beta: float
+    return_scale: float
+    argument: float | None
+
+
+SelectionRule = Callable[[Choice], np.ndarray]  # → the chosen index per row, (R,) int64
+CandidateWindows = Callable[..., torch.Tensor]  # see candidate_return_windows
+_RULES: dict[str, tuple[SelectionRule, bool]] = {}  # name → (rule, takes an argument)
+_WINDOWS: dict[str, CandidateWindows] = {}
+_CONTROLS = "the experiments' controls (random, offset±c, shifted) register on import of "
+_CONTROLS += "doctor_rl.experiments.controls"
+
+
+def _known(registry: dict[str, Any], what: str) -> str:
+    return f"one of the registered {what} {', '.join(registry)} ({_CONTROLS})"
+
+
+def register_selection_rule(name: str, rule: SelectionRule, *, argument: bool = False) -> None:
+    """Make ``rule`` available as ``DoubleCheckConfig(mode=name)``; with ``argument``
+    the mode names a number too, ``name+1.5`` / ``name-3``."""
+    if not re.fullmatch(r"[a-z_]+", name):
+        raise ValueError(f"a selection rule's name is lower-case letters, got {name!r}")
+    _RULES[name] = (rule, argument)
+
+
+def register_candidate_windows(name: str, windows: CandidateWindows) -> None:
+    """Make ``windows`` available as ``DoubleCheckConfig(candidate_history=name)``."""
+    _WINDOWS[name] = windows
+
+
+def selection_rule(mode: str) -> tuple[SelectionRule, float | None]:
+    """The registered rule a mode names, and its argument (``offset+13`` → 13.0)."""
+    match = re.fullmatch(r"([a-z_]+)([+-].+)?", str(mode))
+    name, text = (match.group(1), match.group(2)) if match else (str(mode), None)
+    if name not in _RULES:
+        raise ValueError(f"DoubleCheckConfig.mode must be {_known(_RULES, 'rules')}, got {mode!r}")
+    rule, takes = _RULES[name]
+    if not takes:
+        if text is not None:
+            raise ValueError(f"selection rule {name!r} takes no argument, got {mode!r}")
+        return rule, None
+    try:
+        argument = float(text) if text is not None else math.nan
+    except ValueError:
+        argument = math.nan
+    if not math.isfinite(argument):
+        raise ValueError(
+            f"selection rule {name!r} needs a finite number with it, as {name}+1.5, got {mode!r}"
+        )
+    return rule, argument
+
+
+def _alignment(choice: Choice) -> np.ndarray:
+    chosen: np.ndarray = np.abs(choice.q - choice.target[:, None]).argmin(axis=1)
+    return chosen
+
+
+def _max(choice: Choice) -> np.ndarray:
+    chosen: np.ndarray = choice.q.argmax(axis=1)
+    return chosen
+
+
+def _boltzmann(choice: Choice) -> np.ndarray:
+    scaled = choice.q / choice.return_scale
+    return np.array(
+        [
+            boltzmann_choice(scaled[j : j + 1], choice.beta, rng)[0]
+            for j, rng in enumerate(choice.rngs)
+        ],
+        dtype=np.int64,
+    )
+
+
+def current_windows(
+    returns: torch.Tensor,
+    candidates: np.ndarray,
+    target: np.ndarray,
+    p: int,
+    return_scale: float,
+    discount: float,
+) -> torch.Tensor:
+    """The history's return tokens with position ``p`` replaced by each candidate's."""
+    n = candidates.shape[1]
+    out = returns.repeat_interleave(n, dim=0)
+    out[:, p] = torch.from_numpy(candidates.reshape(-1) / return_scale).to(out)
+    return out
+
+
 def candidate_return_windows(
     returns: torch.Tensor,
     candidates: np.ndarray,
@@ -102,26 +195,19 @@ def candidate_return_windows(
     p: int,
     return_scale: float,
     discount: float,
-    history: CandidateHistory = "current",
+    history: str = "current",
 ) -> torch.Tensor:
-    """The return tokens of the N candidate windows of each of E environments.
+    """The return tokens of the N candidate windows of each of E environments, built by
+    the registered windows ``history`` names.
 
     ``returns`` (E, K) is the normalised window of the history, ``candidates`` (E, N)
     the candidate returns, ``target`` (E,) the current target; rows come out
-    environment-major, (E·N, K). ``current`` replaces position ``p`` only; ``shifted``
-    also moves positions j < p by ``γ^(p−j) (R_i − R_t)`` (R_j = r_j + γ R_(j+1))."""
-    n = candidates.shape[1]
-    out = returns.repeat_interleave(n, dim=0)
-    if history == "current":
-        out[:, p] = torch.from_numpy(candidates.reshape(-1) / return_scale).to(out)
-        return out
-    if history != "shifted":
-        raise ValueError(f"candidate_history must be current or shifted, got {history!r}")
-    offset = (candidates - np.asarray(target, dtype=np.float64)[:, None]).reshape(-1)
-    powers = discount ** np.arange(p, -1, -1, dtype=np.float64)  # γ^(p−j), j = 0 … p
-    shift = offset[:, None] * powers[None, :] / return_scale
-    out[:, : p + 1] += torch.from_numpy(shift).to(out)
-    return out
+    environment-major, (E·N, K)."""
+    if history not in _WINDOWS:
+        raise ValueError(
+            f"candidate_history must be {_known(_WINDOWS, 'windows')}, got {history!r}"
+        )
+    return _WINDOWS[history](returns, candidates, target, p, return_scale, discount)
 
 
 def boltzmann_choice(values: np.ndarray, beta: float, rng: np.random.Generator) -> np.ndarray:
@@ -141,8 +227,8 @@ def boltzmann_choice(values: np.ndarray, beta: float, rng: np.random.Generator) 
 class BatchedDoctorPolicy(ReturnConditionedHistory):
     """The double-check policy for E environments stepped in lockstep.
 
-    Each environment draws its candidates (and, for the ``boltzmann`` / ``random``
-    modes, its choice) from a random stream of its own (``seed``, environment index),
+    Each environment draws its candidates (and, for a rule that draws, such as
+    ``boltzmann``, its choice) from a random stream of its own (``seed``, environment index),
     so what one episode does depends on its own stream only: ``act(obs, active)`` skips
     the environments whose episode has ended (no model work for them) and the others'
     actions are the ones they would get with every environment still running."""
@@ -163,6 +249,7 @@ class BatchedDoctorPolicy(ReturnConditionedHistory):
             model.obs_dim, model.act_dim, model.context, normalization, discount, target_returns
         )
         self.rngs = [np.random.default_rng([seed, i]) for i in range(self.num_envs)]
+        self._rule = selection_rule(config.mode)
 
     def _rows(self, active: np.ndarray | None) -> np.ndarray:
         """The environments to compute: the active ones, at least two when there are two
@@ -249,26 +336,17 @@ class BatchedDoctorPolicy(ReturnConditionedHistory):
         self, rows: np.ndarray, q: np.ndarray, candidates: np.ndarray, target: np.ndarray
     ) -> np.ndarray:
         """The selection rule (``config.mode``) over each computed row's N candidates."""
-        mode = self.config.mode
-        if mode == "alignment":
-            chosen: np.ndarray = np.abs(q - target[:, None]).argmin(axis=1)
-        elif mode == "boltzmann":
-            chosen = np.array(
-                [
-                    boltzmann_choice(q[j : j + 1] / self.norm.return_scale, self.config.beta, rng)[
-                        0
-                    ]
-                    for j, rng in enumerate(self.rngs[i] for i in rows)
-                ],
-                dtype=np.int64,
-            )
-        elif mode == "random":
-            chosen = np.array([self.rngs[i].integers(q.shape[1]) for i in rows], dtype=np.int64)
-        elif mode == "offset":
-            wanted = target[:, None] + self.config.target_offset
-            chosen = np.abs(candidates - wanted).argmin(axis=1)
-        else:
-            chosen = q.argmax(axis=1)
+        rule, argument = self._rule
+        choice = Choice(
+            q=q,
+            candidates=candidates,
+            target=target,
+            rngs=[self.rngs[i] for i in rows],
+            beta=self.config.beta,
+            return_scale=self.norm.return_scale,
+            argument=argument,
+        )
+        chosen: np.ndarray = rule(choice)
         return chosen
 
     def _remember(
@@ -323,3 +401,9 @@ class DoctorPolicy:
     @property
     def last_value(self) -> float:
         return float(self._batched.last_q[0])
+
+
+register_selection_rule("alignment", _alignment)
+register_selection_rule("max", _max)
+register_selection_rule("boltzmann", _boltzmann)
+register_candidate_windows("current", current_windows)

@@ -149,9 +149,9 @@ def experiment_alignment(
         remove_top=[v / 100 for v in _floats(remove_top) or [0.0]],
         num_candidates=[int(v) for v in _floats(num_candidates) or [64]],
         return_window_fraction=return_window_fraction,
-        selection_mode=mode,  # type: ignore[arg-type]
+        selection_mode=mode,
         target_offset=offset,
-        candidate_history=candidate_history,  # type: ignore[arg-type]
+        candidate_history=candidate_history,
         bf16=bf16,
         episodes=episodes,
         discount=discount,

@@ -156,6 +156,7 @@ def eval_command(
     from doctor_rl.agent import load
     from doctor_rl.double_check import DoubleCheckConfig
     from doctor_rl.evaluate import evaluate
+    from doctor_rl.experiments.controls import selection_mode
 
     if mode not in EVAL_MODES:
         raise ValueError(f"--mode must be one of {', '.join(EVAL_MODES)}, got {mode!r}")
@@ -163,9 +164,8 @@ def eval_command(
     target = agent.resolve_target(target_return, target_score)
     check = DoubleCheckConfig(
         num_candidates=num_candidates,
-        mode=mode,  # type: ignore[arg-type]
+        mode=selection_mode(mode, offset),
         return_window=return_window,
-        target_offset=offset,
     )
     result = evaluate(
         agent, target, episodes=episodes, seed=seed, double_check=check, progress=not quiet
@@ -175,7 +175,7 @@ def eval_command(
         if out
         else agent.run_dir
         / "eval"
-        / f"target_{target:g}_seed{seed}_N{num_candidates}_{check.selection_tag()}.json"
+        / f"target_{target:g}_seed{seed}_N{num_candidates}_{check.mode}.json"
     )
     result.save(path)
     typer.echo(

@@ -26,7 +26,7 @@ from typing import Any
 
 import numpy as np
 
-from doctor_rl.config import CandidateHistory, Method, SelectionMode, preset
+from doctor_rl.config import Method, preset
 from doctor_rl.experiments.metrics import alignment_metrics
 from doctor_rl.files import write_json
 from doctor_rl.methods import get_method
@@ -48,9 +48,9 @@ def run_alignment(
     remove_top: Sequence[float] = (0.0,),
     num_candidates: Sequence[int] = (64,),
     return_window_fraction: float = 0.05,
-    selection_mode: SelectionMode = "alignment",
+    selection_mode: str = "alignment",
     target_offset: float = 0.0,
-    candidate_history: CandidateHistory = "current",
+    candidate_history: str = "current",
     bf16: bool = False,
     episodes: int = 10,
     discount: float = 1.0,
@@ -62,7 +62,9 @@ def run_alignment(
     from doctor_rl.data.loaders import load as load_dataset
     from doctor_rl.double_check import DoubleCheckConfig
     from doctor_rl.evaluate import evaluate_targets
+    from doctor_rl.experiments.controls import selection_mode as mode_for
 
+    mode = mode_for(selection_mode, target_offset)
     started = time.perf_counter()
     out.mkdir(parents=True, exist_ok=True)
     base = load_dataset(dataset_spec or task, task=task)
@@ -102,8 +104,7 @@ def run_alignment(
                         DoubleCheckConfig(),
                         num_candidates=n,
                         return_window_fraction=return_window_fraction,
-                        mode=selection_mode,
-                        target_offset=target_offset,
+                        mode=mode,
                         candidate_history=candidate_history,
                         bf16=bf16,
                     )
@@ -111,7 +112,7 @@ def run_alignment(
                     # cache by them then.
                     cache_tag = f"_delta{return_window_fraction:g}" if n > 1 else ""
                     if n > 1 and selection_mode != "alignment":
-                        cache_tag += f"_{check.selection_tag()}"
+                        cache_tag += f"_{check.mode}"
                     if n > 1 and candidate_history != "current":
                         cache_tag += f"_{candidate_history}"
                     if not bf16:
