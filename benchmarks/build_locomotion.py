@@ -8,7 +8,7 @@ behaviour agent first, so it carries the training time), medium, expert, medium-
 (reusing medium and expert) and random. A dataset that already exists is not rebuilt;
 its row is kept from the previous result file. Interrupted? Run the same command: the
 behaviour agent resumes from its last checkpoint. Results, with wall times, return
-statistics and content hashes, go to ``docs/results/build_locomotion_<robot>.json``.
+statistics and content hashes, go to ``docs/results/datasets/build_locomotion_<robot>.json``.
 Run it on an otherwise idle machine.
 """
 

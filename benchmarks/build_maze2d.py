@@ -1,4 +1,4 @@
-"""Time and peak memory of Maze2D builds, written to docs/results/build_maze2d.json.
+"""Time and peak memory of Maze2D builds, written to docs/results/datasets/build_maze2d.json.
 
     python benchmarks/build_maze2d.py [--tasks maze2d-umaze] [--seed 0]
 

@@ -1,7 +1,7 @@
 """How different are the double check's N candidate actions, and does q follow their returns?
 
     python benchmarks/candidate_spread.py RUN [--steps 150] [--num-candidates 64]
-        [--fractions 0.05,0.5] [--targets 0.5,1.3] [--out docs/results/candidate_spread.json]
+        [--fractions 0.05,0.5] [--targets 0.5,1.3] [--out docs/results/diagnostics/candidate_spread.json]
 
 For each δ (as a fraction of the data's best return), each kind of candidate window
 (``current``: only the current return token differs; ``shifted``: the past return
@@ -37,7 +37,7 @@ def main() -> None:
     parser.add_argument("--num-candidates", type=int, default=64)
     parser.add_argument("--fractions", default="0.05,0.5")
     parser.add_argument("--targets", default="0.5,1.3")
-    parser.add_argument("--out", default="docs/results/candidate_spread.json")
+    parser.add_argument("--out", default="docs/results/diagnostics/candidate_spread.json")
     args = parser.parse_args()
     started = time.perf_counter()
     agent = doctor_rl.load(args.run)

@@ -8,7 +8,7 @@ Each task is built by a fresh ``doctor-rl data build <task> --seed <seed>`` proc
 ``--minari`` (a folder that should start empty, so nothing is reused: the behaviour
 agent is trained from scratch there too). Already built there? Its hash is read, not
 rebuilt; an interrupted behaviour training resumes. Writes
-``docs/results/build_hashes_check.json`` (or ``--out``): per task the recorded and the
+``docs/results/datasets/build_hashes_check.json`` (or ``--out``): per task the recorded and the
 rebuilt hash, whether they match, the behaviour agent's per-chunk evaluations beside
 the recorded ones, and the installed versions of the data-changing packages. Rows an
 earlier run wrote for other tasks or other package versions are kept, so one file can
@@ -57,7 +57,7 @@ def main() -> None:
     parser.add_argument("--tasks", default="hopper-medium-replay,hopper-medium")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--minari", type=Path, required=True, help="a fresh Minari folder")
-    parser.add_argument("--out", type=Path, default=ROOT / "docs/results/build_hashes_check.json")
+    parser.add_argument("--out", type=Path, default=ROOT / "docs/results/datasets/build_hashes_check.json")
     args = parser.parse_args()
     env = {**os.environ, "MINARI_DATASETS_PATH": str(args.minari / "datasets")}
     versions = installed_versions()
@@ -119,7 +119,7 @@ def main() -> None:
                 # same PPO and seed must reproduce evaluation for evaluation.
                 steps = SHORT_REPLAY_STEPS[robot]
                 folder += f"-budget{steps}-every{BEHAVIOUR_RECIPES[robot].checkpoint_every}"
-                source = ROOT / f"docs/results/build_locomotion_{robot}.json"
+                source = ROOT / f"docs/results/datasets/build_locomotion_{robot}.json"
             mine = args.minari / "doctor-rl-behaviour" / folder
             recorded = json.loads(source.read_text())
             rebuilt = _evaluations((mine / "evaluations.csv").read_text())

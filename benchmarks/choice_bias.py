@@ -2,7 +2,7 @@
 
     python benchmarks/choice_bias.py RUN [--targets 752,1127,2251] [--num-candidates 64]
         [--window-fraction 0.5] [--candidate-history shifted]
-        [--out docs/results/choice_bias.json]
+        [--out docs/results/diagnostics/choice_bias.json]
 
 Plays one episode (seed 0) per target with the double check (fp32) and records per
 step whether every candidate's q lies below R_t (then the rule is ``argmax q``), above
@@ -30,7 +30,7 @@ def main() -> None:
     parser.add_argument("--num-candidates", type=int, default=64)
     parser.add_argument("--window-fraction", type=float, default=0.5)
     parser.add_argument("--candidate-history", default="shifted")
-    parser.add_argument("--out", default="docs/results/choice_bias.json")
+    parser.add_argument("--out", default="docs/results/diagnostics/choice_bias.json")
     args = parser.parse_args()
     started = time.perf_counter()
     agent = doctor_rl.load(args.run)

@@ -4,7 +4,7 @@
 
 A fresh model at the current step p = K − 1 (the full window): one reconstruction
 pass over E·N windows, one value pass over E, the q of every candidate and the
-selection. Writes docs/results/perf_double_check.json and regenerates perf.md.
+selection. Writes docs/results/perf/perf_double_check.json and regenerates perf.md.
 """
 
 from __future__ import annotations

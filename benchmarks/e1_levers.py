@@ -6,7 +6,7 @@ target = the data's best return in token units, Doctor's double check N = 64, MT
 DT with their single token), and appends one JSON line to ``--out``.
 
     python benchmarks/e1_levers.py --task hopper-medium-replay --method mtm \\
-        --config '{"recon_loss": "masked"}' --out docs/results/e1_v02_cpu5k/levers.jsonl
+        --config '{"recon_loss": "masked"}' --out docs/results/e1_benchmark/v02_cpu5k/levers.jsonl
 """
 
 from __future__ import annotations

@@ -9,7 +9,7 @@ N = 64 (alignment), MTM with its single return token, DT with its own. The time 
 choosing actions (every ``policy.act``) and in the environments is recorded apart.
 Episodes of different methods can have different lengths (an untrained Hopper falls
 early), so the ratios compare time per environment step; on Maze2D every episode runs
-its 300 steps and the two ratios agree. Writes docs/results/perf_evaluation.json and
+its 300 steps and the two ratios agree. Writes docs/results/perf/perf_evaluation.json and
 regenerates perf.md. Run on an otherwise idle machine.
 """
 

@@ -2,7 +2,7 @@
 
     python benchmarks/maze2d_reference_scores.py [--episodes 100] [--seed 0]
 
-Writes docs/results/maze2d_reference_scores.json; src/doctor_rl/tasks.py holds the
+Writes docs/results/datasets/maze2d_reference_scores.json; src/doctor_rl/tasks.py holds the
 same numbers (a test checks they agree).
 """
 

@@ -1,7 +1,7 @@
 """How many distinct q values the double check sees per step, in bf16 and in fp32.
 
     python benchmarks/q_resolution.py RUN [--steps 200] [--num-candidates 64]
-        [--window-fraction 0.05] [--out docs/results/q_resolution.json]
+        [--window-fraction 0.05] [--out docs/results/diagnostics/q_resolution.json]
 
 Plays one episode (seed 0, target = the data's best return) with the double check
 twice, once with the proposing pass in bf16 (``DoubleCheckConfig(bf16=True)``) and once
@@ -9,7 +9,7 @@ all in fp32 (the default), and records per step the number of distinct candidate
 actions and q among the N candidates and the q spread (max − min, return units).
 
 Before the value pass was taken out of the autocast (commit 49eaa18) the bf16 run had
-bf16 q, which tied at most steps (``docs/results/q_resolution_hopper-mr_{5k,20k}.json``,
+bf16 q, which tied at most steps (``docs/results/diagnostics/q_resolution_hopper-mr_{5k,20k}.json``,
 ``maze2d-umaze.json``); since then q is fp32 in both runs and the bf16 run shows how
 far bf16 rounds the proposals themselves.
 """
@@ -32,7 +32,7 @@ def main() -> None:
     parser.add_argument("--steps", type=int, default=200)
     parser.add_argument("--num-candidates", type=int, default=64)
     parser.add_argument("--window-fraction", type=float, default=0.05)
-    parser.add_argument("--out", default="docs/results/q_resolution.json")
+    parser.add_argument("--out", default="docs/results/diagnostics/q_resolution.json")
     args = parser.parse_args()
     started = time.perf_counter()
     agent = doctor_rl.load(args.run)

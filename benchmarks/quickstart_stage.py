@@ -9,7 +9,7 @@ only comparable between runs made alone on the machine; each row says how many o
 busy processes there were.
 
     python benchmarks/quickstart_stage.py --method doctor --steps 2000 --width 128 \\
-        --out docs/results/quickstart_stages/runs.jsonl
+        --out docs/results/quickstart/stages/runs.jsonl
 """
 
 from __future__ import annotations

@@ -1,7 +1,7 @@
 """Does the return token stay in the range the model was trained on? Bounded vs not.
 
     python benchmarks/return_token.py RUN [RUN …] [--targets 0.25,0.5,0.75,1,1.5,2]
-        [--episodes 5] [--num-candidates 64] [--out docs/results/return_token/return_token.json]
+        [--episodes 5] [--num-candidates 64] [--out docs/results/diagnostics/return_token/return_token.json]
 
 For each run (trained with its own γ) and each target (a multiple of the data's best
 return, in the run's token units), plays ``--episodes`` whole episodes twice: with the
@@ -163,7 +163,7 @@ def main() -> None:
     parser.add_argument("--targets", default="0.25,0.5,0.75,1,1.5,2")
     parser.add_argument("--episodes", type=int, default=5)
     parser.add_argument("--num-candidates", type=int, default=64)
-    parser.add_argument("--out", default="docs/results/return_token/return_token.json")
+    parser.add_argument("--out", default="docs/results/diagnostics/return_token/return_token.json")
     args = parser.parse_args()
     started = time.perf_counter()
     fractions = np.array([float(x) for x in args.targets.split(",")])

@@ -10,8 +10,8 @@ backward; DT: its causal pass and backward). The methods' steps are interleaved,
 round, so a change in the machine's speed hits all of them alike; the table reports each
 method's median and fastest step and the ratio Doctor / MTM of both (the fastest is the
 one a busy neighbour hit least: this host's speed varies by 2–3× from minute to minute). The masks follow the same seeded
-sequence for Doctor and MTM. Writes docs/results/perf_train_step.json and regenerates
-docs/results/perf.md. Run on an otherwise idle machine.
+sequence for Doctor and MTM. Writes docs/results/perf/perf_train_step.json and regenerates
+docs/results/perf/perf.md. Run on an otherwise idle machine.
 """
 
 from __future__ import annotations

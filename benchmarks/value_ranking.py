@@ -1,7 +1,7 @@
 """Does Doctor's value head rank the candidate actions of one state?
 
     python benchmarks/value_ranking.py RUN [--states 6] [--num-candidates 16]
-        [--window-fraction 0.5] [--target T] [--out docs/results/value_ranking.json]
+        [--window-fraction 0.5] [--target T] [--out docs/results/diagnostics/value_ranking.json]
 
 The double check assumes that, from one state, the candidate whose q is closest to
 the target is the one that reaches it. This script measures that directly on a
@@ -62,7 +62,7 @@ def main() -> None:
         default=1e-3,
         help="with γ < 1, stop a branch once γ^k falls below this (its rest is negligible)",
     )
-    parser.add_argument("--out", default="docs/results/value_ranking.json")
+    parser.add_argument("--out", default="docs/results/diagnostics/value_ranking.json")
     args = parser.parse_args()
     started = time.perf_counter()
     agent = doctor_rl.load(args.run)

@@ -228,7 +228,7 @@ def preset(
     name: str, task: str = "maze2d-umaze", method: Method = "doctor", **overrides: Any
 ) -> TrainConfig:
     """``paper``: D.2 exactly. ``cpu``: trains and evaluates Maze2D umaze in minutes on
-    2 cores (chosen by measurement, see docs/results/perf.md). ``tiny``: tests.
+    2 cores (chosen by measurement, see docs/results/perf/perf.md). ``tiny``: tests.
 
     ``method="dt"``: Decision Transformer's own defaults at ``paper`` (Chen et al.
     2021: width 128, 3 blocks, 1 head, dropout 0.1, batch 64, lr 1e-4, weight decay
@@ -253,7 +253,7 @@ def preset(
     if name == "paper":
         config = TrainConfig(task=task)
     elif name == "cpu":
-        # Measured here (docs/results/perf.md): at width 128 bf16 is slower than fp32 and
+        # Measured here (docs/results/perf/perf.md): at width 128 bf16 is slower than fp32 and
         # dropout's random numbers are ~40% of a step, so fp32 without dropout; 5000
         # steps of batch 64 (~0.1 s each) keep the README's main job within 15 minutes.
         config = TrainConfig(

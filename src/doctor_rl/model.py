@@ -129,7 +129,7 @@ def dropout(x: Tensor, rate: float, training: bool) -> Tensor:
     one number per element in a serial loop (a third of the ``paper`` step's time here);
     this draws the mask as 16-bit integers, four from each 64-bit draw of torch's
     generator (so checkpoints and seeds cover it): a quarter of the draws (the step
-    times are in docs/results/perf.md). The rate is rounded to a multiple of 2⁻¹⁶
+    times are in docs/results/perf/perf.md). The rate is rounded to a multiple of 2⁻¹⁶
     (0.1 → 0.100006); the kept values are scaled by 1 / (1 − the rounded rate)."""
     if not training or rate == 0.0:
         return x

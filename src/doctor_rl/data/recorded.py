@@ -23,7 +23,7 @@ from doctor_rl.provenance import versions_of
 # but do not enter the content hash, which is computed over the arrays themselves.
 DATA_PACKAGES = ("mujoco", "gymnasium", "gymnasium-robotics", "stable-baselines3", "numpy", "torch")
 
-# The versions every recorded hash below was made with (docs/results/build_*.json,
+# The versions every recorded hash below was made with (docs/results/datasets/build_*.json,
 # "package_versions").
 RECORDED_VERSIONS: Mapping[str, str] = {
     "mujoco": "4.0.1",
@@ -54,9 +54,9 @@ class RecordedBuild:
         )
 
 
-_HOPPER = "docs/results/build_locomotion_hopper.json"
-_WALKER = "docs/results/build_locomotion_walker2d.json"
-_MAZE = "docs/results/build_maze2d.json"
+_HOPPER = "docs/results/datasets/build_locomotion_hopper.json"
+_WALKER = "docs/results/datasets/build_locomotion_walker2d.json"
+_MAZE = "docs/results/datasets/build_maze2d.json"
 
 RECORDED_BUILDS: tuple[RecordedBuild, ...] = (
     RecordedBuild(
@@ -73,7 +73,7 @@ RECORDED_BUILDS: tuple[RecordedBuild, ...] = (
         "376b361a7aed74162b97cf6dc698ab1ecef4b8defd627d23ac3f56d9dea83e0b",
         # the main job's dataset; built 2026-12-18 with the pinned versions, and equal to
         # the first four chunks of the full hopper run's replay (same PPO, same seed)
-        "docs/results/build_hashes_check_short_replay.json",
+        "docs/results/datasets/build_hashes_check_short_replay.json",
     ),
     RecordedBuild(
         "hopper-medium",
@@ -153,7 +153,7 @@ RECORDED_BUILDS: tuple[RecordedBuild, ...] = (
         0,
         2_000_000,
         "bb3248de3e189d91ad92ed4eb5d119aee65cb862b3f58aa56c433e72839772dc",
-        "docs/results/build_hashes_check_maze2d.json",
+        "docs/results/datasets/build_hashes_check_maze2d.json",
         # built with MuJoCo 4.0.1 and 4.1.0 on 2026-12-16: the same hash
         also_reproduced_with={"mujoco": ("4.1.0",)},
     ),

@@ -6,7 +6,7 @@ achieved vs target with the ideal diagonal, and a JSON.
 The default stage is ``hopper-short-replay`` (every transition of a short PPO run on
 Hopper, returns ≈ 3 … 2200: doctor_rl.data.locomotion), chosen by measurement over
 Maze2D umaze, whose sparse reward sends every positive target straight to the goal
-(docs/results/quickstart.md says what was tried). ``--task maze2d-umaze`` still runs
+(docs/results/quickstart/quickstart.md says what was tried). ``--task maze2d-umaze`` still runs
 the old stage.
 
 Targets: the data's deciles p10, p30, p50, p70, p90 of the episode returns (of the
@@ -49,7 +49,7 @@ class Stage:
 
 
 STAGES: dict[str, Stage] = {
-    # Measured (docs/results/quickstart_stages/): the smallest budget of those tried that
+    # Measured (docs/results/quickstart/stages/): the smallest budget of those tried that
     # dials at every decile (3000 steps did not), ≈ 3 min of training on 2 cores.
     "hopper-short-replay": Stage(
         "hopper-short-replay",
