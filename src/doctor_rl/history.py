@@ -35,7 +35,7 @@ class ReturnConditionedHistory:
     whole episode. Without it, an agent that earns more than asked drives the token
     below anything in the data (γ = 1), and with γ < 1 every error is multiplied by
     1/γ per step (×23,000 over 1000 steps at 0.99). Setting ``token_bounds = None``
-    turns it off (the control of ``benchmarks/return_token.py``)."""
+    turns it off (the control of ``benchmarks/diagnostics/return_token.py``)."""
 
     def __init__(
         self,

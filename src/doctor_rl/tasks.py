@@ -8,7 +8,7 @@ scores of the normalised score ``100 · (G − G_min) / (G_max − G_min)``.
 Two kinds of reference exist (DATA.md):
 - ``d4rl``: D4RL's published random / expert returns. Right for real D4RL data.
 - ``local``: this project's own, measured on Gymnasium-Robotics PointMaze with the
-  evaluation protocol below, by ``python benchmarks/maze2d_reference_scores.py``
+  evaluation protocol below, by ``python -m benchmarks.data.maze2d_reference_scores``
   (results in ``docs/results/datasets/maze2d_reference_scores.json``). D4RL's Maze2D numbers
   do not transfer to Gymnasium's maze (centred frame, 0.45 success radius), so
   scores on locally built Maze2D data use these, labelled "D4RL-style (local)".
@@ -87,10 +87,11 @@ def _d4rl(min_score: float, max_score: float) -> ReferenceScores:
 _MAZE_REFERENCE_SOURCE = (
     "doctor-rl local: mean return over 100 evaluation episodes of a uniform random "
     "policy (min) and the noise-free waypoint controller (max); "
-    "`python benchmarks/maze2d_reference_scores.py`, docs/results/datasets/maze2d_reference_scores.json"
+    "`python -m benchmarks.data.maze2d_reference_scores`, "
+    "docs/results/datasets/maze2d_reference_scores.json"
 )
 
-# Measured by benchmarks/maze2d_reference_scores.py (seed 0, 100 episodes); a test
+# Measured by benchmarks/data/maze2d_reference_scores.py (seed 0, 100 episodes); a test
 # checks these constants against docs/results/datasets/maze2d_reference_scores.json.
 _LOCAL_MAZE_REFERENCES: dict[str, tuple[float, float]] = {
     "maze2d-umaze": (13.34, 213.24),

@@ -107,7 +107,9 @@ def test_after_a_build_the_verdict_names_the_package() -> None:
 
 def test_data_build_prints_the_verdict(minari_root: Path, monkeypatch: pytest.MonkeyPatch) -> None:
     """The CLI says, in one line each, what may differ before and what did after."""
-    fake = RecordedBuild("maze2d-umaze", 0, 300, "0" * 64, "docs/results/datasets/build_maze2d.json")
+    fake = RecordedBuild(
+        "maze2d-umaze", 0, 300, "0" * 64, "docs/results/datasets/build_maze2d.json"
+    )
     monkeypatch.setattr(recorded, "RECORDED_BUILDS", (fake,))
     _with(monkeypatch, numpy="1.0.0")
     runner = CliRunner()

@@ -128,7 +128,7 @@ def run_quickstart(
     **overrides: Any,
 ) -> dict[str, Any]:
     """``method``: doctor (the main job); mtm or dt to compare stages and budgets
-    (benchmarks/quickstart_stage.py). ``overrides``: config fields over the stage's."""
+    (benchmarks/diagnostics/quickstart_stage.py). ``overrides``: config fields over the stage's."""
     from doctor_rl.agent import load
     from doctor_rl.evaluate import evaluate_targets
     from doctor_rl.train import Trainer

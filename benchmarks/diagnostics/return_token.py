@@ -1,6 +1,6 @@
 """Does the return token stay in the range the model was trained on? Bounded vs not.
 
-    python benchmarks/return_token.py RUN [RUN …] [--targets 0.25,0.5,0.75,1,1.5,2]
+    python -m benchmarks.diagnostics.return_token RUN [RUN …] [--targets 0.25,0.5,0.75,1,1.5,2]
         [--episodes 5] [--num-candidates 64] [--out docs/results/diagnostics/return_token/return_token.json]
 
 For each run (trained with its own γ) and each target (a multiple of the data's best
@@ -23,7 +23,7 @@ from typing import Any
 import numpy as np
 
 import doctor_rl
-from _diag import write_run_result
+from benchmarks.diagnostics.common import write_run_result
 from doctor_rl.double_check import DoubleCheckConfig
 from doctor_rl.evaluate import evaluate_targets
 from doctor_rl.files import write_text_atomic
@@ -207,7 +207,7 @@ def main() -> None:
         target_fractions=fractions.tolist(),
         results=results,
     )
-    command = "python benchmarks/return_token.py " + " ".join(
+    command = "python -m benchmarks.diagnostics.return_token " + " ".join(
         [
             *args.runs,
             "--targets",

@@ -5,7 +5,7 @@ changed, evaluates its last checkpoint as the benchmark does (10 episodes seeded
 target = the data's best return in token units, Doctor's double check N = 64, MTM and
 DT with their single token), and appends one JSON line to ``--out``.
 
-    python benchmarks/e1_levers.py --task hopper-medium-replay --method mtm \\
+    python -m benchmarks.diagnostics.e1_levers --task hopper-medium-replay --method mtm \\
         --config '{"recon_loss": "masked"}' --out docs/results/e1_benchmark/v02_cpu5k/levers.jsonl
 """
 

@@ -1,6 +1,6 @@
 """Build a robot's five D4RL-style datasets at D4RL sizes and record what each cost.
 
-    MINARI_DATASETS_PATH=/path/to/minari python benchmarks/build_locomotion.py --robot hopper
+    MINARI_DATASETS_PATH=/path/to/minari python -m benchmarks.data.build_locomotion --robot hopper
 
 Runs, each as a fresh ``doctor-rl data build`` process into the Minari folder named by
 ``MINARI_DATASETS_PATH`` (default ``~/.minari/datasets``): medium-replay (which trains the
@@ -22,16 +22,15 @@ import resource
 import subprocess
 import sys
 import time
-from pathlib import Path
 from typing import Any
 
+from benchmarks.paths import DATASETS
 from doctor_rl.data import minari_io
 from doctor_rl.data.behaviour import BEHAVIOUR_RECIPES, behaviour_dir
 from doctor_rl.files import write_json
 from doctor_rl.provenance import code_version, package_versions
 from doctor_rl.tasks import get_task
 
-RESULTS = Path(__file__).resolve().parents[1] / "docs" / "results"
 ORDER = ("medium-replay", "medium", "expert", "medium-expert", "random")
 
 
@@ -52,7 +51,7 @@ def main() -> None:
     parser.add_argument("--robot", default="hopper", choices=sorted(BEHAVIOUR_RECIPES))
     parser.add_argument("--seed", type=int, default=0)
     args = parser.parse_args()
-    out = RESULTS / f"build_locomotion_{args.robot}.json"
+    out = DATASETS / f"build_locomotion_{args.robot}.json"
     previous = {r["task"]: r for r in json.loads(out.read_text())["rows"]} if out.exists() else {}
     rows = []
     for kind in ORDER:
@@ -77,7 +76,7 @@ def main() -> None:
         rows.append(row)
         evaluations = behaviour_dir(args.robot, args.seed) / "evaluations.csv"
         payload = {
-            "command": f"python benchmarks/build_locomotion.py --robot {args.robot} "
+            "command": f"python -m benchmarks.data.build_locomotion --robot {args.robot} "
             f"--seed {args.seed}",
             "machine": f"{platform.machine()}, {os.cpu_count()} cores, "
             f"Python {platform.python_version()}",

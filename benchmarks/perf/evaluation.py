@@ -1,6 +1,6 @@
 """Evaluation time of Doctor, MTM and DT, as E1 evaluates a checkpoint, in one run.
 
-    python benchmarks/evaluation.py [--tasks maze2d-umaze hopper-medium] [--episodes 10]
+    python -m benchmarks.perf.evaluation [--tasks maze2d-umaze hopper-medium] [--episodes 10]
 
 Each method's `cpu`-preset model (trained one step on synthetic windows of the task's
 sizes: the cost of acting does not depend on the weights) is evaluated as the benchmark
@@ -16,7 +16,6 @@ regenerates perf.md. Run on an otherwise idle machine.
 from __future__ import annotations
 
 import argparse
-import sys
 import tempfile
 import time
 from pathlib import Path
@@ -24,15 +23,14 @@ from typing import Any
 
 import numpy as np
 import torch
+from benchmarks.perf.train_step import synthetic
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
 import doctor_rl
-from _perf import RESULTS, publish
+from benchmarks.perf.common import RESULTS, publish
 from doctor_rl.config import preset
 from doctor_rl.double_check import DoubleCheckConfig
 from doctor_rl.evaluate import evaluate
 from doctor_rl.train import Trainer
-from train_step import synthetic
 
 
 class TimedAgent:

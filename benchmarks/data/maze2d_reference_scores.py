@@ -1,6 +1,6 @@
 """Measure the local Maze2D reference scores (random policy and noise-free controller).
 
-    python benchmarks/maze2d_reference_scores.py [--episodes 100] [--seed 0]
+    python -m benchmarks.data.maze2d_reference_scores [--episodes 100] [--seed 0]
 
 Writes docs/results/datasets/maze2d_reference_scores.json; src/doctor_rl/tasks.py holds the
 same numbers (a test checks they agree).
@@ -10,14 +10,14 @@ from __future__ import annotations
 
 import argparse
 import time
-from pathlib import Path
 
+from benchmarks.paths import DATASETS
 from doctor_rl.data.maze2d import reference_returns
 from doctor_rl.files import write_json
 from doctor_rl.provenance import code_version, package_versions
 from doctor_rl.tasks import task_names
 
-OUT = Path(__file__).resolve().parents[1] / "docs" / "results" / "maze2d_reference_scores.json"
+OUT = DATASETS / "maze2d_reference_scores.json"
 
 
 def main() -> None:
@@ -37,7 +37,7 @@ def main() -> None:
         results[name] = row
         print(name, row, flush=True)
     payload = {
-        "command": "python benchmarks/maze2d_reference_scores.py "
+        "command": "python -m benchmarks.data.maze2d_reference_scores "
         f"--episodes {args.episodes} --seed {args.seed}",
         "protocol": "doctor_rl.envs.make_env: fixed D4RL goal cell (exact centre), random "
         "start, D4RL episode length; min = uniform random policy, max = noise-free "

@@ -1,7 +1,7 @@
 """Rebuild recorded datasets from scratch and compare their content hashes with the
 recorded ones (doctor_rl/data/recorded.py).
 
-    python benchmarks/check_build_hashes.py --tasks hopper-medium-replay,hopper-medium \
+    python -m benchmarks.data.check_build_hashes --tasks hopper-medium-replay,hopper-medium \
         --minari /tmp/fresh-minari
 
 Each task is built by a fresh ``doctor-rl data build <task> --seed <seed>`` process into
@@ -30,6 +30,7 @@ import time
 from pathlib import Path
 from typing import Any
 
+from benchmarks.paths import DATASETS, ROOT
 from doctor_rl.data.behaviour import BEHAVIOUR_RECIPES
 from doctor_rl.data.locomotion import SHORT_REPLAY_STEPS
 from doctor_rl.data.recorded import (
@@ -41,7 +42,6 @@ from doctor_rl.data.recorded import (
 from doctor_rl.files import write_json
 from doctor_rl.provenance import code_version
 
-ROOT = Path(__file__).resolve().parents[1]
 CLI = (sys.executable, "-m", "doctor_rl.cli")
 
 
@@ -57,7 +57,7 @@ def main() -> None:
     parser.add_argument("--tasks", default="hopper-medium-replay,hopper-medium")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--minari", type=Path, required=True, help="a fresh Minari folder")
-    parser.add_argument("--out", type=Path, default=ROOT / "docs/results/datasets/build_hashes_check.json")
+    parser.add_argument("--out", type=Path, default=DATASETS / "build_hashes_check.json")
     args = parser.parse_args()
     env = {**os.environ, "MINARI_DATASETS_PATH": str(args.minari / "datasets")}
     versions = installed_versions()
@@ -132,7 +132,7 @@ def main() -> None:
         write_json(
             args.out,
             {
-                "command": "python benchmarks/check_build_hashes.py "
+                "command": "python -m benchmarks.data.check_build_hashes "
                 f"--tasks {args.tasks} --seed {args.seed} --minari <fresh folder>",
                 "machine": f"{platform.machine()}, {os.cpu_count()} cores, "
                 f"Python {platform.python_version()}",

@@ -1,6 +1,6 @@
 """Time and peak memory of Maze2D builds, written to docs/results/datasets/build_maze2d.json.
 
-    python benchmarks/build_maze2d.py [--tasks maze2d-umaze] [--seed 0]
+    python -m benchmarks.data.build_maze2d [--tasks maze2d-umaze] [--seed 0]
 
 For each task: the full D4RL-size build (``doctor-rl data build TASK``) and the
 quick ``--steps 100000`` one, each as a fresh ``doctor-rl`` process (so start-up,
@@ -21,11 +21,12 @@ import tempfile
 import time
 from pathlib import Path
 
+from benchmarks.paths import DATASETS
 from doctor_rl.files import write_json
 from doctor_rl.provenance import code_version, package_versions
 from doctor_rl.tasks import get_task
 
-OUT = Path(__file__).resolve().parents[1] / "docs" / "results" / "build_maze2d.json"
+OUT = DATASETS / "build_maze2d.json"
 
 
 def timed_build(task: str, steps: int | None, seed: int) -> dict[str, object]:
@@ -85,7 +86,7 @@ def main() -> None:
             print(json.dumps(row), flush=True)
             rows.append(row)
     payload = {
-        "command": "python benchmarks/build_maze2d.py --tasks "
+        "command": "python -m benchmarks.data.build_maze2d --tasks "
         + " ".join(args.tasks)
         + f" --seed {args.seed}",
         "machine": f"{platform.machine()}, {os.cpu_count()} cores, "

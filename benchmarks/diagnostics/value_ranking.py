@@ -1,6 +1,6 @@
 """Does Doctor's value head rank the candidate actions of one state?
 
-    python benchmarks/value_ranking.py RUN [--states 6] [--num-candidates 16]
+    python -m benchmarks.diagnostics.value_ranking RUN [--states 6] [--num-candidates 16]
         [--window-fraction 0.5] [--target T] [--out docs/results/diagnostics/value_ranking.json]
 
 The double check assumes that, from one state, the candidate whose q is closest to
@@ -29,6 +29,7 @@ import numpy as np
 from scipy.stats import spearmanr
 
 import doctor_rl
+from benchmarks.paths import command_line
 from doctor_rl.double_check import DoubleCheckConfig
 from doctor_rl.envs import make_env
 from doctor_rl.experiments import controls  # noqa: F401  (registers the "shifted" windows)
@@ -151,7 +152,7 @@ def main() -> None:
             break
     rhos = [r["spearman_q_realised"] for r in rows if np.isfinite(r["spearman_q_realised"])]
     result = {
-        "command": "python benchmarks/value_ranking.py " + " ".join(sys.argv[1:]),
+        "command": command_line(),
         "run": str(args.run),
         "task": agent.task.name,
         "dataset": agent.dataset_record,

@@ -8,7 +8,7 @@ target| as a share of the range (the bar: rises everywhere, ≤ 15 %). Wall time
 only comparable between runs made alone on the machine; each row says how many other
 busy processes there were.
 
-    python benchmarks/quickstart_stage.py --method doctor --steps 2000 --width 128 \\
+    python -m benchmarks.diagnostics.quickstart_stage --method doctor --steps 2000 --width 128 \\
         --out docs/results/quickstart/stages/runs.jsonl
 """
 
@@ -107,7 +107,7 @@ def main() -> None:
     )
     row = {
         "name": name,
-        "command": "python benchmarks/quickstart_stage.py "
+        "command": "python -m benchmarks.diagnostics.quickstart_stage "
         + " ".join(
             f"--{k.replace('_', '-')} {v}"
             for k, v in vars(args).items()

@@ -1,6 +1,6 @@
 """Which candidate does the double check's ``argmin |q − R_t|`` pick, and why?
 
-    python benchmarks/choice_bias.py RUN [--targets 752,1127,2251] [--num-candidates 64]
+    python -m benchmarks.diagnostics.choice_bias RUN [--targets 752,1127,2251] [--num-candidates 64]
         [--window-fraction 0.5] [--candidate-history shifted]
         [--out docs/results/diagnostics/choice_bias.json]
 
@@ -18,7 +18,7 @@ import time
 import numpy as np
 
 import doctor_rl
-from _diag import play_double_check, write_run_result
+from benchmarks.diagnostics.common import play_double_check, write_run_result
 from doctor_rl.double_check import DoubleCheckConfig
 from doctor_rl.experiments import controls  # noqa: F401  (registers the "shifted" windows)
 

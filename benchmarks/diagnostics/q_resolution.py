@@ -1,6 +1,6 @@
 """How many distinct q values the double check sees per step, in bf16 and in fp32.
 
-    python benchmarks/q_resolution.py RUN [--steps 200] [--num-candidates 64]
+    python -m benchmarks.diagnostics.q_resolution RUN [--steps 200] [--num-candidates 64]
         [--window-fraction 0.05] [--out docs/results/diagnostics/q_resolution.json]
 
 Plays one episode (seed 0, target = the data's best return) with the double check
@@ -22,7 +22,7 @@ import time
 import numpy as np
 
 import doctor_rl
-from _diag import play_double_check, write_run_result
+from benchmarks.diagnostics.common import play_double_check, write_run_result
 from doctor_rl.double_check import DoubleCheckConfig
 
 

@@ -3,7 +3,6 @@ check, and the provenance written with their rows."""
 
 from __future__ import annotations
 
-import sys
 import time
 from collections.abc import Iterator
 from pathlib import Path
@@ -11,6 +10,7 @@ from typing import Any
 
 import numpy as np
 
+from benchmarks.paths import command_line
 from doctor_rl.double_check import DoubleCheckConfig
 from doctor_rl.envs import make_env
 from doctor_rl.evaluate import lockstep
@@ -41,11 +41,10 @@ def write_run_result(out: str, run: str, agent: Any, started: float, **fields: A
     """Write ``fields`` to ``out`` (atomically) with the command that was run, the run's
     task, dataset record and config, the code version and the wall time since
     ``started`` (a ``time.perf_counter()``)."""
-    script = Path(sys.argv[0]).name
     write_json(
         Path(out),
         {
-            "command": f"python benchmarks/{script} " + " ".join(sys.argv[1:]),
+            "command": command_line(),
             "run": str(run),
             "task": agent.task.name,
             "dataset": agent.dataset_record,

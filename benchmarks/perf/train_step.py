@@ -1,7 +1,7 @@
 """Training-step time of Doctor, MTM and DT at the ``paper`` and ``cpu`` shapes, fp32 and
 bf16, measured side by side in one run.
 
-    python benchmarks/train_step.py [--repeats 5] [--presets paper cpu] [--methods doctor mtm dt]
+    python -m benchmarks.perf.train_step [--repeats 5] [--presets paper cpu] [--methods doctor mtm dt]
 
 A fresh model per method on synthetic windows of the task's sizes (the step's cost does
 not depend on the data's values): one full step each (Doctor: reconstruction pass, value
@@ -18,14 +18,12 @@ from __future__ import annotations
 
 import argparse
 import json
-import sys
 from pathlib import Path
 
 import numpy as np
 import torch
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-from _perf import RESULTS, MatmulShapes, floor_seconds, publish, timed
+from benchmarks.perf.common import RESULTS, MatmulShapes, floor_seconds, publish, timed
 from doctor_rl.config import preset
 from doctor_rl.data.dataset import Episode, EpisodeDataset
 from doctor_rl.model import sample_training_mask

@@ -1,6 +1,6 @@
 """Latency of one double-check step (all candidates of all environments in one batch).
 
-    python benchmarks/double_check.py [--widths 512 128] [--envs 1] [--repeats 5]
+    python -m benchmarks.perf.double_check [--widths 512 128] [--envs 1] [--repeats 5]
 
 A fresh model at the current step p = K − 1 (the full window): one reconstruction
 pass over E·N windows, one value pass over E, the q of every candidate and the
@@ -12,14 +12,12 @@ from __future__ import annotations
 import argparse
 import functools
 import json
-import sys
 from pathlib import Path
 
 import numpy as np
 import torch
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-from _perf import RESULTS, MatmulShapes, floor_seconds, publish, timed
+from benchmarks.perf.common import RESULTS, MatmulShapes, floor_seconds, publish, timed
 from doctor_rl.config import ModelConfig
 from doctor_rl.data.normalization import Normalization
 from doctor_rl.doctor import Doctor

@@ -1,6 +1,6 @@
 """How different are the double check's N candidate actions, and does q follow their returns?
 
-    python benchmarks/candidate_spread.py RUN [--steps 150] [--num-candidates 64]
+    python -m benchmarks.diagnostics.candidate_spread RUN [--steps 150] [--num-candidates 64]
         [--fractions 0.05,0.5] [--targets 0.5,1.3] [--out docs/results/diagnostics/candidate_spread.json]
 
 For each δ (as a fraction of the data's best return), each kind of candidate window
@@ -21,7 +21,7 @@ import time
 import numpy as np
 
 import doctor_rl
-from _diag import play_double_check, write_run_result
+from benchmarks.diagnostics.common import play_double_check, write_run_result
 from doctor_rl.double_check import DoubleCheckConfig
 from doctor_rl.experiments import controls  # noqa: F401  (registers the "shifted" windows)
 

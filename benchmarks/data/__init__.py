@@ -1,0 +1,1 @@
+"""Building the local datasets, checking their recorded hashes, reference scores."""

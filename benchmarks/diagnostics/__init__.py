@@ -1,0 +1,1 @@
+"""What a trained run's value head and candidates do (docs/results/diagnostics/)."""

@@ -1,0 +1,1 @@
+"""Training-step, double-check and evaluation throughput (docs/results/perf/)."""
