@@ -37,3 +37,45 @@ def test_the_check_sees_a_broken_link(tmp_path: Path) -> None:
     page = tmp_path / "page.md"
     page.write_text("[a](missing.md) and `docs/no_such_file.md`, [b](https://x.org)\n")
     assert _missing(page) == ["link missing.md", "path docs/no_such_file.md"]
+
+
+def test_every_results_readme_and_the_index_are_up_to_date() -> None:
+    """docs/results/: one folder per experiment, each with a README.md whose file list
+    (and the index page) `doctor-rl results` wrote from the files as they are now."""
+    from doctor_rl.experiments.results_index import write_index
+
+    stale = write_index(ROOT / "docs" / "results", check=True)
+    assert not stale, f"run `doctor-rl results` (out of date: {[str(p) for p in stale]})"
+
+
+def test_the_results_index_lists_provenance_and_refuses_a_folder_without_a_page(
+    tmp_path: Path,
+) -> None:
+    import json
+
+    import pytest
+    from typer.testing import CliRunner
+
+    from doctor_rl.cli import app
+    from doctor_rl.experiments.results_index import MARKER, write_index
+
+    folder = tmp_path / "e9_probe"
+    folder.mkdir()
+    record = {"command": "doctor-rl probe --seed 3", "code_version": "0.3.0+gabc", "seed": 3}
+    record["dataset"] = {"content_hash": "f" * 64}
+    (folder / "probe.json").write_text(json.dumps(record))
+    with pytest.raises(ValueError, match=r"e9_probe/README\.md: missing"):
+        write_index(tmp_path)
+    (folder / "README.md").write_text("# Probe\n\nWhat was run. More.\n")
+    assert CliRunner().invoke(app, ["results", str(tmp_path), "--check"]).exit_code == 1
+    assert CliRunner().invoke(app, ["results", str(tmp_path)]).exit_code == 0
+    page = (folder / "README.md").read_text()
+    assert page.startswith("# Probe\n\nWhat was run. More.\n\n" + MARKER)
+    row = next(line for line in page.splitlines() if line.startswith("| [probe.json]"))
+    assert "0.3.0+gabc" in row and "ffffffffffff" in row and "| 3 |" in row, row
+    assert "`doctor-rl probe --seed 3`" in row
+    assert (
+        "[`e9_probe/`](e9_probe/) | **Probe**. What was run."
+        in (tmp_path / "README.md").read_text()
+    )
+    assert CliRunner().invoke(app, ["results", str(tmp_path), "--check"]).exit_code == 0

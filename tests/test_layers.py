@@ -42,6 +42,7 @@ LAYERS: list[tuple[str, set[str]]] = [
         "methods",
         {
             "doctor_rl.history",
+            "doctor_rl.selection",
             "doctor_rl.double_check",
             "doctor_rl.baselines",
             "doctor_rl.methods",

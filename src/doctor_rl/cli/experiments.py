@@ -13,6 +13,7 @@ from doctor_rl.cli._common import (
     ThreadsOpt,
     _clean_errors,
     _floats,
+    app,
     experiment_app,
 )
 
@@ -192,3 +193,23 @@ def experiment_compute(
         command="doctor-rl " + " ".join(sys.argv[1:]),
     )
     typer.echo(format_compute(summary))
+
+
+@app.command("results")
+@_clean_errors
+def results(
+    root: Annotated[Path, typer.Argument(help="The results folder.")] = Path("docs/results"),
+    check: Annotated[
+        bool, typer.Option("--check", help="Write nothing; exit 1 if a README is out of date.")
+    ] = False,
+) -> None:
+    """Rewrite the file lists of every experiment folder's README.md and the index page."""
+    from doctor_rl.experiments.results_index import write_index
+
+    if not root.is_dir():
+        raise ValueError(f"{root}: no such folder")
+    stale = write_index(root, check=check)
+    for path in stale:
+        typer.echo(f"{'out of date' if check else 'rewrote'}: {path}")
+    if check and stale:
+        raise typer.Exit(1)

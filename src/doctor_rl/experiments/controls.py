@@ -16,7 +16,7 @@ from __future__ import annotations
 import numpy as np
 import torch
 
-from doctor_rl.double_check import (
+from doctor_rl.selection import (
     Choice,
     register_candidate_windows,
     register_selection_rule,
