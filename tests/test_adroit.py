@@ -9,12 +9,12 @@ import numpy as np
 import pytest
 
 import doctor_rl
-from doctor_rl.config import preset
 from doctor_rl.data.dataset import EpisodeDataset
 from doctor_rl.data.locomotion import collect
 from doctor_rl.data.validate import ExpectedShapes, validated
 from doctor_rl.envs import make_env, register_robotics_envs
 from doctor_rl.evaluate import evaluate
+from doctor_rl.methods import preset
 from doctor_rl.tasks import get_task
 from doctor_rl.train import Trainer
 

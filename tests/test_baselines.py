@@ -11,11 +11,12 @@ import torch
 
 import doctor_rl
 from doctor_rl.baselines.dt import BatchedDTPolicy, DecisionTransformer
-from doctor_rl.config import ModelConfig, preset
+from doctor_rl.config import ModelConfig
 from doctor_rl.data.dataset import EpisodeDataset
 from doctor_rl.double_check import BatchedDoctorPolicy
 from doctor_rl.evaluate import evaluate
 from doctor_rl.experiments.metrics import alignment_metrics, spearman
+from doctor_rl.methods import preset
 from doctor_rl.train import Trainer
 
 

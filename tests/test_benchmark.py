@@ -11,7 +11,6 @@ import pytest
 from typer.testing import CliRunner
 
 from doctor_rl.cli import app
-from doctor_rl.config import preset
 from doctor_rl.data.validate import DatasetError
 from doctor_rl.experiments.benchmark import (
     Cell,
@@ -23,6 +22,7 @@ from doctor_rl.experiments.benchmark import (
     run_cells,
 )
 from doctor_rl.files import locked
+from doctor_rl.methods import preset
 from doctor_rl.train import Trainer
 
 FAST = ["--preset", "tiny", "--seeds", "1", "--episodes", "2", "--num-candidates", "2", "--quiet"]
@@ -67,7 +67,7 @@ def test_two_cell_benchmark_and_report(maze_data: Path, tmp_path: Path) -> None:
     empty = runner.invoke(app, ["report", str(tmp_path / "nothing")])
     assert empty.exit_code == 2 and "no cell results" in empty.output
     unknown = runner.invoke(app, ["benchmark", "--methods", "ppo", "--out", str(out), *FAST])
-    assert unknown.exit_code == 2 and "unknown method" in unknown.output
+    assert unknown.exit_code == 2 and "method must be one of doctor, mtm, dt, iql" in unknown.output
     # --dry-run says where each cell stands, from the files alone, and runs nothing.
     plan = runner.invoke(
         app, ["benchmark", "--methods", "doctor,mtm,dt", "--out", str(out), *FAST, "--dry-run"]

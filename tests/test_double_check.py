@@ -13,12 +13,12 @@ from typer.testing import CliRunner
 import doctor_rl
 from doctor_rl.agent import Agent
 from doctor_rl.cli import app
-from doctor_rl.config import preset
 from doctor_rl.data.dataset import EpisodeDataset
 from doctor_rl.double_check import BatchedDoctorPolicy, DoubleCheckConfig, candidate_return_windows
 from doctor_rl.envs import make_env
 from doctor_rl.evaluate import evaluate, evaluate_targets
 from doctor_rl.experiments.controls import selection_mode
+from doctor_rl.methods import preset
 from doctor_rl.train import Trainer
 
 

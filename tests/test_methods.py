@@ -5,6 +5,7 @@ environment. Adding a method to the registry adds it here."""
 
 from __future__ import annotations
 
+import dataclasses
 from pathlib import Path
 from typing import get_args
 
@@ -13,11 +14,11 @@ import pytest
 import torch
 
 import doctor_rl
-from doctor_rl.config import Method, preset
+from doctor_rl.config import Method
 from doctor_rl.data.dataset import EpisodeDataset
 from doctor_rl.double_check import DoubleCheckConfig
 from doctor_rl.envs import make_env
-from doctor_rl.methods import METHODS, get_method
+from doctor_rl.methods import METHODS, get_method, preset
 from doctor_rl.tasks import get_task
 from doctor_rl.train import Trainer
 
@@ -62,3 +63,32 @@ def test_method_trains_resumes_loads_and_acts(
         assert np.isfinite(policy.last_q).all() == method.value_head
     for env in envs:
         env.close()
+
+
+@pytest.mark.parametrize("name", sorted(METHODS))
+@pytest.mark.parametrize("size", ["paper", "cpu", "tiny"])
+def test_every_method_owns_its_presets(name: str, size: str) -> None:
+    """``preset()`` asks the method (issue 24): each returns a config for itself, and
+    overrides reach the model and runtime settings by their own names."""
+    config = preset(size, task="hopper-medium-replay", method=name, threads=1, seed=3)
+    assert config.method == name and config.task == "hopper-medium-replay"
+    assert config.runtime.threads == 1 and config.seed == 3
+    own = get_method(name).preset(size, "hopper-medium-replay")
+    assert (
+        dataclasses.replace(own, seed=3, runtime=dataclasses.replace(own.runtime, threads=1))
+        == config
+    )
+    if name == "dt" and size == "paper":  # DT's own paper defaults (Chen et al. 2021)
+        assert (config.context, config.batch_size, config.model.heads) == (20, 64, 1)
+    else:  # the shared sizes: like for like with Doctor
+        assert config.model == preset(size, method="doctor").model
+
+
+def test_the_registry_names_the_d3rlpy_family_beside_ours() -> None:
+    from doctor_rl.methods import ALL_METHODS, EXTERNAL, is_external
+
+    assert ALL_METHODS == ("doctor", "mtm", "dt", "iql", "cql", "td3bc", "bc")
+    assert set(EXTERNAL.values()) == {"d3rlpy"}
+    assert [is_external(m) for m in ("doctor", "dt", "iql", "bc")] == [False, False, True, True]
+    with pytest.raises(ValueError, match=r"method must be one of doctor, .*, bc, got 'ppo'"):
+        is_external("ppo")

@@ -32,9 +32,9 @@ def test_the_readme_skill_dial_snippet_runs_as_printed(
 ) -> None:
     """On a tiny run of the main job's task, at the path the main job writes."""
     pytest.importorskip("stable_baselines3")
-    from doctor_rl.config import preset
     from doctor_rl.data.build import build_dataset
     from doctor_rl.experiments.quickstart import DEFAULT_TASK
+    from doctor_rl.methods import preset
     from doctor_rl.train import Trainer
 
     blocks = re.findall(r"```python\n(.*?)```", (ROOT / "README.md").read_text(), flags=re.S)

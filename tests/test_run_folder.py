@@ -18,9 +18,9 @@ from typer.testing import CliRunner
 
 from doctor_rl.agent import Agent
 from doctor_rl.cli import app
-from doctor_rl.config import preset
 from doctor_rl.data.dataset import EpisodeDataset
 from doctor_rl.data.recorded import RECORDED_BUILDS
+from doctor_rl.methods import preset
 from doctor_rl.records import RecordError
 from doctor_rl.train import Trainer
 

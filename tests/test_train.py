@@ -11,9 +11,10 @@ import pytest
 import torch
 from safetensors.torch import load_file
 
-from doctor_rl.config import RUNTIME_FIELDS, TrainConfig, preset
+from doctor_rl.config import RUNTIME_FIELDS, TrainConfig
 from doctor_rl.data.dataset import EpisodeDataset
 from doctor_rl.doctor import Doctor, joint_loss
+from doctor_rl.methods import preset
 from doctor_rl.model import inference_view
 from doctor_rl.train import Trainer, batch_to_tensors, learning_rate
 

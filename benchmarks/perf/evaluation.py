@@ -23,13 +23,13 @@ from typing import Any
 
 import numpy as np
 import torch
-from benchmarks.perf.train_step import synthetic
 
 import doctor_rl
 from benchmarks.perf.common import RESULTS, publish
-from doctor_rl.config import preset
+from benchmarks.perf.train_step import synthetic
 from doctor_rl.double_check import DoubleCheckConfig
 from doctor_rl.evaluate import evaluate
+from doctor_rl.methods import preset
 from doctor_rl.train import Trainer
 
 

@@ -24,8 +24,8 @@ import numpy as np
 import torch
 
 from benchmarks.perf.common import RESULTS, MatmulShapes, floor_seconds, publish, timed
-from doctor_rl.config import preset
 from doctor_rl.data.dataset import Episode, EpisodeDataset
+from doctor_rl.methods import preset
 from doctor_rl.model import sample_training_mask
 from doctor_rl.tasks import get_task
 from doctor_rl.train import Trainer, batch_to_tensors

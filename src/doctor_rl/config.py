@@ -224,32 +224,11 @@ def _migrate(data: dict[str, Any], where: str) -> dict[str, Any]:
     return data
 
 
-def preset(
-    name: str, task: str = "maze2d-umaze", method: Method = "doctor", **overrides: Any
-) -> TrainConfig:
-    """``paper``: D.2 exactly. ``cpu``: trains and evaluates Maze2D umaze in minutes on
-    2 cores (chosen by measurement, see docs/results/perf/perf.md). ``tiny``: tests.
-
-    ``method="dt"``: Decision Transformer's own defaults at ``paper`` (Chen et al.
-    2021: width 128, 3 blocks, 1 head, dropout 0.1, batch 64, lr 1e-4, weight decay
-    1e-4, 10k warmup, 100k steps, K = 20); at ``cpu`` / ``tiny``
-    the same sizes and budgets as Doctor's, so the comparison is like for like.
-    ``method="mtm"``: Doctor's presets (the TD loss is simply off).
-    """
-    if name == "paper" and method == "dt":
-        config = TrainConfig(
-            task=task,
-            method="dt",
-            context=20,
-            batch_size=64,
-            steps=100_000,
-            lr=1e-4,
-            weight_decay=1e-4,
-            warmup_steps=10_000,
-            runtime=RuntimeConfig(bf16=False),
-            model=ModelConfig(width=128, encoder_layers=2, decoder_layers=1, heads=1),
-        )
-        return _apply(config, overrides)
+def shared_preset(name: str, task: str, method: Method) -> TrainConfig:
+    """The sizes and budgets every method starts from. ``paper``: D.2 exactly. ``cpu``:
+    trains and evaluates Maze2D umaze in minutes on 2 cores (chosen by measurement, see
+    docs/results/perf/perf.md). ``tiny``: tests. A method may replace one (DT's own
+    ``paper`` preset: ``doctor_rl.methods.DTMethod.preset``); ``preset()`` asks it."""
     if name == "paper":
         config = TrainConfig(task=task)
     elif name == "cpu":
@@ -279,10 +258,10 @@ def preset(
     else:
         raise ValueError(f"unknown preset '{name}' (paper, cpu, tiny)")
     config.method = method
-    return _apply(config, overrides)
+    return config
 
 
-def _apply(config: TrainConfig, overrides: dict[str, Any]) -> TrainConfig:
+def apply_overrides(config: TrainConfig, overrides: dict[str, Any]) -> TrainConfig:
     """``overrides``: TrainConfig fields, a ``model`` dict of ModelConfig fields, and
     runtime fields by their own names (``threads=1``), as the CLI and sweeps pass them."""
     overrides = dict(overrides)

@@ -58,7 +58,8 @@ def train(
 ) -> None:
     """Train Doctor (paper Eq. 6), or a baseline with --method, and checkpoint into --out."""
 
-    from doctor_rl.config import TrainConfig, preset
+    from doctor_rl.config import TrainConfig
+    from doctor_rl.methods import preset
     from doctor_rl.train import Trainer
 
     run_dir = Path(out)
@@ -111,7 +112,7 @@ def train(
         config = preset(
             preset_name or "cpu",
             task=task or "maze2d-umaze",
-            method=method,  # type: ignore[arg-type]
+            method=method,
             **overrides,
         )
     summary = Trainer(config, run_dir, progress=not quiet).train(resume=resume)

@@ -26,10 +26,10 @@ from typing import Any
 
 import numpy as np
 
-from doctor_rl.config import Method, preset
+from doctor_rl.config import Method
 from doctor_rl.experiments.metrics import alignment_metrics
 from doctor_rl.files import write_json
-from doctor_rl.methods import get_method
+from doctor_rl.methods import get_method, preset
 from doctor_rl.provenance import code_version
 from doctor_rl.train import train_or_reuse
 

@@ -31,9 +31,9 @@ from typing import Any
 import numpy as np
 
 from doctor_rl.checkpoint import latest_checkpoint
-from doctor_rl.config import preset
 from doctor_rl.double_check import DoubleCheckConfig
 from doctor_rl.files import write_json, write_text_atomic
+from doctor_rl.methods import preset
 from doctor_rl.provenance import code_version
 
 
@@ -146,7 +146,7 @@ def run_quickstart(
     dataset = _dataset(stage, seed, progress)
     data_s = time.perf_counter() - started
     chosen = {**stage.overrides, **overrides} if preset_name == "cpu" else dict(overrides)
-    config = preset(preset_name, task=task, seed=seed, method=method, **chosen)  # type: ignore[arg-type]
+    config = preset(preset_name, task=task, seed=seed, method=method, **chosen)
     run_dir = out / "run"
     existing = latest_checkpoint(run_dir)
     if existing is None or int(existing.name.split("_")[1]) < config.steps:

@@ -1,14 +1,31 @@
-"""The methods doctor-rl trains, by name: one registered class each (``doctor``, ``mtm``,
-``dt``). The baselines from d3rlpy train in their own library
-(:mod:`doctor_rl.baselines.d3rlpy_adapter`) and are not here."""
+"""The methods, by name. ``METHODS``: the ones doctor-rl trains, one registered class
+each (``doctor``, ``mtm``, ``dt``), which builds, trains, presets and acts. ``EXTERNAL``:
+the baselines another library trains (d3rlpy's ``iql``, ``cql``, ``td3bc``, ``bc``, in
+their own environment through :mod:`doctor_rl.baselines.d3rlpy_adapter`), which the
+benchmark runs beside them under the same protocol. ``ALL_METHODS``: both, in the
+order tables show them."""
 
 from __future__ import annotations
 
+from typing import Any
+
+from doctor_rl.baselines.d3rlpy_adapter import D3RLPY_METHODS
+from doctor_rl.config import PRESETS, TrainConfig, apply_overrides
 from doctor_rl.methods.base import Method
 from doctor_rl.methods.dt import DTMethod
 from doctor_rl.methods.masked import DoctorMethod, MTMMethod
 
 METHODS: dict[str, Method] = {m.name: m for m in (DoctorMethod(), MTMMethod(), DTMethod())}
+EXTERNAL: dict[str, str] = {name: "d3rlpy" for name in D3RLPY_METHODS}  # name → library
+ALL_METHODS: tuple[str, ...] = (*METHODS, *EXTERNAL)
+
+
+def is_external(name: str) -> bool:
+    """Whether ``name`` is trained by another library (and which is in ``EXTERNAL``);
+    a ValueError naming every method for a name that is neither."""
+    if name not in ALL_METHODS:
+        raise ValueError(f"method must be one of {', '.join(ALL_METHODS)}, got {name!r}")
+    return name in EXTERNAL
 
 
 def get_method(name: str) -> Method:
@@ -16,7 +33,31 @@ def get_method(name: str) -> Method:
     try:
         return METHODS[name]
     except KeyError:
-        raise ValueError(f"unknown method {name!r}: one of {', '.join(METHODS)}") from None
+        raise ValueError(f"method must be one of {', '.join(METHODS)}, got {name!r}") from None
 
 
-__all__ = ["METHODS", "DTMethod", "DoctorMethod", "MTMMethod", "Method", "get_method"]
+def preset(
+    name: str, task: str = "maze2d-umaze", method: str = "doctor", **overrides: Any
+) -> TrainConfig:
+    """The config of ``method`` at preset ``name`` (``paper``, ``cpu``, ``tiny``) on
+    ``task``, with ``overrides``: TrainConfig fields, a ``model`` dict, and runtime
+    settings by their own names (``threads=1``). The method owns its presets
+    (:meth:`Method.preset`): MTM shares Doctor's (its TD loss is simply off); DT has its
+    own at ``paper``."""
+    if name not in PRESETS:
+        raise ValueError(f"unknown preset '{name}' ({', '.join(PRESETS)})")
+    return apply_overrides(get_method(method).preset(name, task), overrides)
+
+
+__all__ = [
+    "ALL_METHODS",
+    "EXTERNAL",
+    "METHODS",
+    "DTMethod",
+    "DoctorMethod",
+    "MTMMethod",
+    "Method",
+    "get_method",
+    "is_external",
+    "preset",
+]

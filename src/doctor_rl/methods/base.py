@@ -12,7 +12,7 @@ import numpy as np
 import torch
 from torch import Tensor, nn
 
-from doctor_rl.config import TrainConfig
+from doctor_rl.config import TrainConfig, shared_preset
 from doctor_rl.data.normalization import Normalization
 from doctor_rl.history import ReturnConditionedHistory
 
@@ -47,6 +47,11 @@ class Method(ABC):
     # Acts through the double check (BatchedDoctorPolicy; N = 1 without a value head), so
     # its evaluations record a DoubleCheckConfig.
     double_check: ClassVar[bool] = False
+
+    def preset(self, name: str, task: str) -> TrainConfig:
+        """This method's config for preset ``name`` (``paper``, ``cpu``, ``tiny``) on
+        ``task``: the shared sizes and budgets unless the method has its own."""
+        return shared_preset(name, task, self.name)  # type: ignore[arg-type]
 
     @abstractmethod
     def build(

@@ -8,13 +8,33 @@ import numpy as np
 from torch import Tensor, nn
 
 from doctor_rl.baselines.dt import BatchedDTPolicy, DecisionTransformer, dt_loss
-from doctor_rl.config import TrainConfig
+from doctor_rl.config import ModelConfig, RuntimeConfig, TrainConfig
 from doctor_rl.data.normalization import Normalization
 from doctor_rl.methods.base import Method, Optimizers, adamw
 
 
 class DTMethod(Method):
     name: ClassVar[str] = "dt"
+
+    def preset(self, name: str, task: str) -> TrainConfig:
+        """At ``paper``: Decision Transformer's own defaults (Chen et al. 2021: width 128,
+        1 head, dropout 0.1, batch 64, lr 1e-4, weight decay 1e-4, 10k warmup, 100k
+        steps, K = 20). At ``cpu`` / ``tiny``: the same sizes and budgets as Doctor's,
+        so the comparison is like for like."""
+        if name != "paper":
+            return super().preset(name, task)
+        return TrainConfig(
+            task=task,
+            method="dt",
+            context=20,
+            batch_size=64,
+            steps=100_000,
+            lr=1e-4,
+            weight_decay=1e-4,
+            warmup_steps=10_000,
+            runtime=RuntimeConfig(bf16=False),
+            model=ModelConfig(width=128, encoder_layers=2, decoder_layers=1, heads=1),
+        )
 
     def build(
         self, config: TrainConfig, obs_dim: int, act_dim: int, context: int

@@ -16,6 +16,7 @@ from doctor_rl.files import (
     locked,
     write_json,
 )
+from doctor_rl.methods import ALL_METHODS, is_external
 from doctor_rl.provenance import code_version, package_versions
 from doctor_rl.run_folder import read_dataset_record
 from doctor_rl.tasks import get_task
@@ -24,7 +25,7 @@ if TYPE_CHECKING:
     from doctor_rl.double_check import DoubleCheckConfig
 
 
-BENCHMARK_METHODS = ("doctor", "mtm", "dt", "iql", "cql", "td3bc", "bc")
+BENCHMARK_METHODS = ALL_METHODS  # ours, then d3rlpy's (doctor_rl.methods)
 Executor = Literal["local", "ray"]
 
 
@@ -69,13 +70,13 @@ def _checkpoint_folders(run_dir: Path) -> list[Path]:
 
 def _train_ours(cell: Cell, run_dir: Path, progress: bool) -> tuple[Any, int | None, list[Path]]:
     from doctor_rl.checkpoint import latest_checkpoint
-    from doctor_rl.config import preset
+    from doctor_rl.methods import preset
     from doctor_rl.train import train_or_reuse
 
     config = preset(
         cell.preset,
         task=cell.task,
-        method=cell.method,  # type: ignore[arg-type]
+        method=cell.method,
         seed=cell.seed,
         # Every checkpoint is evaluated (the learning curves), and evaluated again when
         # the double-check config changes: a cell keeps them all.
@@ -95,8 +96,8 @@ def _train_d3rlpy(cell: Cell, run_dir: Path) -> tuple[Any, None, list[Path]]:
         final_checkpoint,
         train_d3rlpy,
     )
-    from doctor_rl.config import preset
     from doctor_rl.data.loaders import load as load_dataset
+    from doctor_rl.methods import preset
 
     ours = preset(cell.preset, task=cell.task, seed=cell.seed, **cell.overrides)
     config = BaselineConfig(
@@ -161,8 +162,7 @@ def plan_cells(
     """The cells of a sweep in the order they run. Seed-major: a sweep stopped early
     leaves whole seeds (every task and method)."""
     for method in methods:
-        if method not in BENCHMARK_METHODS:
-            raise ValueError(f"unknown method '{method}' ({', '.join(BENCHMARK_METHODS)})")
+        is_external(method)  # an unknown name is refused, naming the registered ones
     for task in tasks:
         get_task(task)  # an unknown name is refused before any cell starts
     return [
@@ -187,8 +187,7 @@ def run_cell(cell: Cell, out: Path, progress: bool = False) -> dict[str, Any]:
 
 def claim_and_run(cell: Cell, out: Path, progress: bool, wait: bool) -> dict[str, Any] | None:
     """:func:`run_cell`; with ``wait=False`` a cell claimed elsewhere is left: None."""
-    if cell.method not in BENCHMARK_METHODS:
-        raise ValueError(f"unknown method '{cell.method}' ({', '.join(BENCHMARK_METHODS)})")
+    is_external(cell.method)  # an unknown name is refused, naming the registered ones
     finished = finished_cell(cell, out)
     if finished is not None:
         return finished
@@ -200,7 +199,7 @@ def claim_and_run(cell: Cell, out: Path, progress: bool, wait: bool) -> dict[str
 
 def _train_and_evaluate(cell: Cell, out: Path, progress: bool) -> dict[str, Any]:
     from doctor_rl.agent import load
-    from doctor_rl.baselines.d3rlpy_adapter import D3RLPY_METHODS, D3rlpyAgent
+    from doctor_rl.baselines.d3rlpy_adapter import D3rlpyAgent
     from doctor_rl.evaluate import EvaluatedAgent, evaluate
 
     check = _double_check(cell)
@@ -210,7 +209,7 @@ def _train_and_evaluate(cell: Cell, out: Path, progress: bool) -> dict[str, Any]
         return finished
     run_dir = out / "runs" / cell.name
     started = time.perf_counter()
-    external = cell.method in D3RLPY_METHODS
+    external = is_external(cell.method)
     if external:
         config, resumed_from, saved = _train_d3rlpy(cell, run_dir)
     else:

@@ -30,7 +30,7 @@ if TYPE_CHECKING:
 
 
 def _dataset_spec(cell: Cell) -> str:
-    from doctor_rl.config import preset
+    from doctor_rl.methods import preset
 
     config = preset(cell.preset, task=cell.task, seed=cell.seed, **cell.overrides)
     return config.dataset or config.task
