@@ -77,6 +77,18 @@ def test_every_command_is_guarded_and_every_int_option_has_a_minimum() -> None:
             "--offset must be a finite number",
         ),
         (["finetune", "RUN", "--beta", "nan", "--out", "OUT"], "--beta must be a finite number"),
+        (
+            ["experiment", "alignment", "--value-design", "typo", "--out", "OUT"],
+            "value_design must be one of causal, paper, iql, got 'typo'",
+        ),
+        (
+            ["experiment", "alignment", "--expectile", "1.5", "--out", "OUT"],
+            "expectile must be in (0, 1) or None, got 1.5",
+        ),
+        (
+            ["experiment", "alignment", "--candidate-history", "all", "--out", "OUT"],
+            "candidate_history must be one of the registered windows current",
+        ),
         (["benchmark", "--seeds", "0", "--out", "OUT"], "--seeds must be at least 1, got 0"),
         (["benchmark", "--steps", "-3", "--out", "OUT"], "--steps must be at least 1, got -3"),
         (["train", "--task", "maze2d-umaze", "--out", ""], "--out must not be empty"),

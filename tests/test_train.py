@@ -242,6 +242,7 @@ def test_every_method_shares_one_discount() -> None:
         ("threads", 0, "threads must be a positive integer"),
         ("lr", float("nan"), "lr must be a finite positive number"),
         ("discount", float("nan"), "discount must be in"),
+        ("expectile", 1.5, r"expectile must be in \(0, 1\)"),
         ("keep_checkpoints", -1, r"keep_checkpoints must be 0 \(keep all\) or a positive"),
         ("keep_checkpoints", 2.5, r"keep_checkpoints must be 0 \(keep all\) or a positive"),
     ],

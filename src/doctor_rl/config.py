@@ -173,6 +173,10 @@ class TrainConfig:
             value = getattr(self, name)
             if value not in allowed:
                 raise ValueError(f"{name} must be one of {', '.join(allowed)}, got {value!r}")
+        if self.expectile is not None and not (
+            math.isfinite(self.expectile) and 0.0 < self.expectile < 1.0
+        ):
+            raise ValueError(f"expectile must be in (0, 1) or None, got {self.expectile!r}")
         if not (math.isfinite(self.discount) and 0.0 < self.discount <= 1.0):
             raise ValueError(f"discount must be in (0, 1], got {self.discount}")
         for name in ("batch_size", "steps", "td_steps"):

@@ -99,44 +99,30 @@ def experiment_alignment(
 ) -> None:
     """E2 (and E3 with --remove-top, E4 with --num-candidates): achieved vs target return."""
 
+    from doctor_rl.double_check import DoubleCheckConfig
     from doctor_rl.experiments.alignment import format_report, run_alignment
-    from doctor_rl.methods import METHODS
+    from doctor_rl.experiments.controls import selection_mode
+    from doctor_rl.methods import preset
 
     method_list = [m.strip() for m in methods.split(",") if m.strip()]
+    given = {
+        "steps": steps,
+        "value_end": value_end,
+        "value_mc_floor": mc_floor,
+        "value_design": value_design,
+        "value_lr": value_lr,
+        "expectile": expectile,
+        "td_steps": td_steps,
+        "threads": threads,
+    }
+    overrides: dict[str, Any] = {k: v for k, v in given.items() if v is not None}
+    # The configs and the double check check their own fields (names, allowed values)
+    # before anything is trained.
     for method in method_list:
-        if method not in METHODS:
-            raise ValueError(f"unknown method '{method}' ({', '.join(METHODS)})")
-    overrides: dict[str, Any] = {} if steps is None else {"steps": steps}
-    if value_end is not None:
-        if value_end not in ("episode", "termination"):
-            raise ValueError(f"--value-end must be episode or termination, got {value_end!r}")
-        overrides["value_end"] = value_end
-    if mc_floor is not None:
-        overrides["value_mc_floor"] = mc_floor
-    if value_design is not None:
-        if value_design not in ("causal", "paper", "iql"):
-            raise ValueError(f"--value-design must be causal, paper or iql, got {value_design!r}")
-        overrides["value_design"] = value_design
-    if value_lr is not None:
-        if value_lr <= 0:
-            raise ValueError(f"--value-lr must be positive, got {value_lr}")
-        overrides["value_lr"] = value_lr
-    if expectile is not None:
-        if not 0 < expectile < 1:
-            raise ValueError(f"--expectile must be in (0, 1), got {expectile}")
-        overrides["expectile"] = expectile
-    if td_steps is not None:
-        if td_steps < 1:
-            raise ValueError(f"--td-steps must be ≥ 1, got {td_steps}")
-        overrides["td_steps"] = td_steps
-    if threads is not None:
-        overrides["threads"] = threads
+        preset(preset_name, task=task, method=method, **overrides)
     if mode not in EVAL_MODES:
         raise ValueError(f"--mode must be one of {', '.join(EVAL_MODES)}, got {mode!r}")
-    if candidate_history not in ("current", "shifted"):
-        raise ValueError(
-            f"--candidate-history must be current or shifted, got {candidate_history!r}"
-        )
+    DoubleCheckConfig(mode=selection_mode(mode, offset), candidate_history=candidate_history)
     summary = run_alignment(
         task,
         method_list,  # type: ignore[arg-type]
