@@ -35,6 +35,13 @@ LATEST = "LATEST"
 _STEP_FOLDER = re.compile(r"step_\d{8}")
 
 
+def checkpoint_name(step: int) -> str:
+    """A checkpoint's name at ``step`` (``step_00001000``): its folder, or for d3rlpy's
+    runs its ``.safetensors`` file. The one place the pattern is written (d3rlpy's
+    worker, which runs in its own environment without doctor-rl, spells it too)."""
+    return f"step_{step:08d}"
+
+
 def save_checkpoint(
     run_dir: Path,
     step: int,
@@ -47,7 +54,7 @@ def save_checkpoint(
     """Write checkpoint ``step`` and point LATEST at it; returns its folder.
     ``extra``: more tensors of the run's state (``extra.safetensors``, e.g. a replay
     buffer), written inside the same atomic folder."""
-    folder = run_dir / "checkpoints" / f"step_{step:08d}"
+    folder = run_dir / "checkpoints" / checkpoint_name(step)
     tmp = folder.with_name(f".{folder.name}.tmp")
     shutil.rmtree(tmp, ignore_errors=True)
     tmp.mkdir(parents=True)

@@ -33,6 +33,7 @@ from typing import IO, Any
 
 import numpy as np
 
+from doctor_rl.checkpoint import checkpoint_name
 from doctor_rl.data.dataset import EpisodeDataset
 from doctor_rl.data.normalization import Normalization
 from doctor_rl.files import write_json
@@ -117,7 +118,7 @@ def _job(config: BaselineConfig, run_dir: Path, dataset: EpisodeDataset) -> dict
 
 def final_checkpoint(config: BaselineConfig, run_dir: Path) -> Path:
     """Where the last checkpoint of a finished run is."""
-    return run_dir / "checkpoints" / f"step_{config.steps:08d}.safetensors"
+    return run_dir / "checkpoints" / f"{checkpoint_name(config.steps)}.safetensors"
 
 
 def checkpoints(run_dir: Path) -> list[Path]:

@@ -96,7 +96,7 @@ def train(job_path: Path) -> None:
     folder.mkdir(parents=True, exist_ok=True)
 
     def save(algo: Any, epoch: int, total_step: int) -> None:
-        path = folder / f"step_{total_step:08d}.safetensors"
+        path = folder / f"step_{total_step:08d}.safetensors"  # checkpoint.checkpoint_name
         tmp = path.with_name(f".{path.name}.tmp")
         save_file(module_tensors(algo), str(tmp))
         os.replace(tmp, path)

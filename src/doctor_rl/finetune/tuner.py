@@ -13,7 +13,7 @@ import numpy as np
 from safetensors.torch import load_file
 
 from doctor_rl.agent import Agent
-from doctor_rl.checkpoint import latest_checkpoint, save_checkpoint
+from doctor_rl.checkpoint import checkpoint_name, latest_checkpoint, save_checkpoint
 from doctor_rl.data.dataset import EpisodeDataset
 from doctor_rl.doctor import Doctor
 from doctor_rl.double_check import DoubleCheckConfig
@@ -309,7 +309,7 @@ class FineTuner:
                         ret=f"{episode.total_return:.1f}",
                         eval=f"{last_eval['return_mean']:.1f}" if last_eval else "–",
                     )
-            if latest.name != f"step_{self.env_steps:08d}":
+            if latest.name != checkpoint_name(self.env_steps):
                 latest = self.save(evaluate_here=False)
         finally:
             if bar is not None:
