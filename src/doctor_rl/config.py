@@ -221,7 +221,7 @@ def _migrate(data: dict[str, Any], where: str) -> dict[str, Any]:
     if "runtime" in data:
         raise RecordError(
             f"{where}: {flat[0]} is given at the top level and a runtime object is given too; "
-            f"since 0.3 {', '.join(RUNTIME_FIELDS)} belong in runtime only"
+            f"since 0.3.0 {', '.join(RUNTIME_FIELDS)} belong in runtime only"
         )
     data = dict(data)
     data["runtime"] = {name: data.pop(name) for name in flat}
