@@ -209,7 +209,7 @@ def quickstart(
     ] = None,
     publish: Annotated[
         str | None,
-        typer.Option(help="Also copy quickstart.md/.json/.png here (e.g. docs/results)."),
+        typer.Option(help="Also copy quickstart.md/.json/.png here (docs/results/quickstart)."),
     ] = None,
     quiet: Annotated[bool, typer.Option("--quiet")] = False,
 ) -> None:

@@ -215,7 +215,7 @@ def run_quickstart(
 
 
 def publish(out: Path, results: Path) -> list[Path]:
-    """Copy the main job's table, JSON and plot to ``results`` (docs/results/)."""
+    """Copy the main job's table, JSON and plot to ``results`` (docs/results/quickstart/)."""
     results.mkdir(parents=True, exist_ok=True)
     copied = []
     for name in ("quickstart.md", "quickstart.json", "quickstart.png"):
