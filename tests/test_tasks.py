@@ -9,7 +9,13 @@ import pytest
 from doctor_rl.envs import make_env
 from doctor_rl.tasks import TASKS, get_task, normalized_score, task_names
 
-RESULTS = Path(__file__).resolve().parents[1] / "docs" / "results" / "maze2d_reference_scores.json"
+RESULTS = (
+    Path(__file__).resolve().parents[1]
+    / "docs"
+    / "results"
+    / "datasets"
+    / "maze2d_reference_scores.json"
+)
 
 
 def test_registry_covers_the_paper_tasks() -> None:
