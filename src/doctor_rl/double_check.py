@@ -34,10 +34,9 @@ from doctor_rl.doctor import Doctor
 from doctor_rl.history import ReturnConditionedHistory
 from doctor_rl.model import inference_view
 from doctor_rl.selection import (
-    _WINDOWS,
     Choice,
-    _known,
     boltzmann_choice,
+    candidate_windows,
     register_candidate_windows,
     register_selection_rule,
     selection_rule,
@@ -81,8 +80,7 @@ class DoubleCheckConfig:
             raise ValueError(f"DoubleCheckConfig.{field} must be {allowed}, got {value!r}")
 
         selection_rule(self.mode)  # refuses an unknown rule, naming the registered ones
-        if self.candidate_history not in _WINDOWS:
-            refuse("candidate_history", self.candidate_history, _known(_WINDOWS, "windows"))
+        candidate_windows(self.candidate_history)  # refuses an unknown name, naming the known
         if isinstance(self.num_candidates, bool) or self.num_candidates < 1:
             refuse("num_candidates", self.num_candidates, "an integer ≥ 1")
         if self.return_window is not None and not (
@@ -120,11 +118,7 @@ def candidate_return_windows(
     ``returns`` (E, K) is the normalised window of the history, ``candidates`` (E, N)
     the candidate returns, ``target`` (E,) the current target; rows come out
     environment-major, (E·N, K)."""
-    if history not in _WINDOWS:
-        raise ValueError(
-            f"candidate_history must be {_known(_WINDOWS, 'windows')}, got {history!r}"
-        )
-    return _WINDOWS[history](returns, candidates, target, p, return_scale, discount)
+    return candidate_windows(history)(returns, candidates, target, p, return_scale, discount)
 
 
 class BatchedDoctorPolicy(ReturnConditionedHistory):

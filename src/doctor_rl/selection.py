@@ -59,6 +59,16 @@ def register_candidate_windows(name: str, windows: CandidateWindows) -> None:
     _WINDOWS[name] = windows
 
 
+def candidate_windows(name: str) -> CandidateWindows:
+    """The registered candidate windows ``name`` (``DoubleCheckConfig.candidate_history``)."""
+    if name not in _WINDOWS:
+        raise ValueError(
+            f"DoubleCheckConfig.candidate_history must be {_known(_WINDOWS, 'windows')}, "
+            f"got {name!r}"
+        )
+    return _WINDOWS[name]
+
+
 def selection_rule(mode: str) -> tuple[SelectionRule, float | None]:
     """The registered rule a mode names, and its argument (``offset+13`` → 13.0)."""
     match = re.fullmatch(r"([a-z_]+)([+-].+)?", str(mode))
