@@ -209,6 +209,37 @@ def test_reconstruction_counts_every_valid_token_by_default(
     assert (visible_states > 0) == (recon_loss == "all")
 
 
+@pytest.mark.parametrize("method", ["doctor", "mtm"])
+def test_recon_weights_scale_each_reconstruction_term(
+    tiny_maze: EpisodeDataset, tmp_path: Path, method: str
+) -> None:
+    """``recon_weights`` (returns, states, actions) weight the three terms of Eq. 6; the
+    default (1, 1, 1) is their plain sum, (0, 0, 1) trains on the actions alone."""
+    losses = {}
+    for weights in ((1.0, 1.0, 1.0), (0.0, 0.0, 1.0), (0.5, 2.0, 3.0)):
+        trainer = _trainer(
+            tiny_maze, tmp_path / f"{method}{weights}", method=method, recon_weights=weights
+        )
+        batch = batch_to_tensors(trainer.sampler.sample(16), trainer.normalization)
+        visible = torch.from_numpy(inference_view(trainer.context, 2))
+        trainer.model.eval()
+        with torch.no_grad():
+            losses[weights] = trainer.method.loss(  # type: ignore[attr-defined]
+                trainer.model, trainer.target, batch, visible, trainer.config, 0.7
+            )
+    assert preset("tiny").recon_weights == (1.0, 1.0, 1.0)
+    parts = losses[(1.0, 1.0, 1.0)]
+    td = parts["td"] * preset("tiny").td_weight
+    recon = [parts["recon_return"], parts["recon_state"], parts["recon_action"]]
+    assert min(float(r) for r in recon) > 0
+    for weights, got in losses.items():
+        # the same batch and initialisation give the same terms; only their sum changes
+        torch.testing.assert_close(got["recon_state"], parts["recon_state"])
+        expected = sum(w * r for w, r in zip(weights, recon)) + td
+        torch.testing.assert_close(got["loss"], expected)
+    assert float(losses[(0.0, 0.0, 1.0)]["loss"] - td) == pytest.approx(float(recon[2]))
+
+
 def test_config_checks_mask_settings_and_refuses_retired_fields() -> None:
     with pytest.raises(ValueError, match="keep ratios in"):
         preset("tiny", mask_ratios=(0.0, 0.5))
@@ -216,6 +247,9 @@ def test_config_checks_mask_settings_and_refuses_retired_fields() -> None:
         preset("tiny", mask_mode_weights=(0.5, 0.5))
     with pytest.raises(ValueError, match="recon_loss must be"):
         preset("tiny", recon_loss="visible")
+    for bad in ((1.0, 1.0), (-1.0, 1.0, 1.0), (0.0, 0.0, 0.0), (1.0, float("nan"), 1.0)):
+        with pytest.raises(ValueError, match=r"recon_weights must be .*\(returns, states"):
+            preset("tiny", recon_weights=bad)
     old = preset("tiny").to_dict() | {"inference_mask_prob": 0.5}
     with pytest.raises(ValueError, match=r"inference_mask_prob.*older doctor-rl"):
         TrainConfig.from_dict(old)

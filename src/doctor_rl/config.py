@@ -145,6 +145,9 @@ class TrainConfig:
     mask_mode_weights: tuple[float, float, float] = (0.0, 0.0, 1.0)
     # Reconstruction loss over "all" valid tokens (MTM) or only the "masked" ones.
     recon_loss: ReconLoss = "all"
+    # Weights of the three reconstruction terms (returns, states, actions) in Eq. 6. MTM
+    # and the paper weight them equally; (0, 0, 1) trains on the actions alone.
+    recon_weights: tuple[float, float, float] = (1.0, 1.0, 1.0)
     state_std_floor: float = 1e-3  # lower bound on the state std used for z-scoring
     seed: int = 0  # seeds the sampler, masks, initialisation and dropout
     model: ModelConfig = field(default_factory=ModelConfig)
@@ -163,6 +166,12 @@ class TrainConfig:
             raise ValueError(
                 "mask_mode_weights must be three non-negative weights of the modes (states, "
                 f"returns, actions) with a positive sum, got {weights}"
+            )
+        recon = tuple(self.recon_weights)
+        if len(recon) != 3 or not all(math.isfinite(w) and w >= 0 for w in recon) or sum(recon) <= 0:
+            raise ValueError(
+                "recon_weights must be three finite non-negative weights of the reconstruction "
+                f"terms (returns, states, actions) with a positive sum, got {recon}"
             )
         for name, allowed in (
             ("method", get_args(Method)),

@@ -91,6 +91,17 @@ def _masked_mse(prediction: Tensor, target: Tensor, weight: Tensor) -> Tensor:
     return (error * weight).sum() / weight.sum().clamp(min=1)
 
 
+def _weighted_recon(losses: dict[str, Tensor], config: TrainConfig) -> Tensor:
+    """The three reconstruction terms weighted by ``config.recon_weights`` (returns,
+    states, actions); at the default (1, 1, 1) the plain sum of Eq. 6."""
+    w_return, w_state, w_action = config.recon_weights
+    return (
+        w_return * losses["recon_return"]
+        + w_state * losses["recon_state"]
+        + w_action * losses["recon_action"]
+    )
+
+
 def joint_loss(
     doctor: Doctor,
     target: Doctor,
@@ -121,7 +132,7 @@ def joint_loss(
     if not td:  # MTM: the same model and loss, without the TD term
         zero = torch.zeros((), device=states.device)
         losses["td"], losses["q_mean"] = zero, zero
-        losses["loss"] = losses["recon_return"] + losses["recon_state"] + losses["recon_action"]
+        losses["loss"] = _weighted_recon(losses, config)
         return losses
     latents = doctor.value_inputs(recon, states, actions, timesteps)
     with torch.no_grad():
@@ -148,9 +159,7 @@ def joint_loss(
     losses["td"] = temporal["td"]
     losses["q_mean"] = temporal["q_mean"].detach()
     losses["loss"] = (
-        losses["recon_return"]
-        + losses["recon_state"]
-        + losses["recon_action"]
+        _weighted_recon(losses, config)
         + config.td_weight * losses["td"]
     )
     return losses
