@@ -235,7 +235,7 @@ def test_recon_weights_scale_each_reconstruction_term(
     for weights, got in losses.items():
         # the same batch and initialisation give the same terms; only their sum changes
         torch.testing.assert_close(got["recon_state"], parts["recon_state"])
-        expected = sum(w * r for w, r in zip(weights, recon)) + td
+        expected = sum(w * r for w, r in zip(weights, recon, strict=True)) + td
         torch.testing.assert_close(got["loss"], expected)
     assert float(losses[(0.0, 0.0, 1.0)]["loss"] - td) == pytest.approx(float(recon[2]))
 

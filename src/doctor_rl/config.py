@@ -168,7 +168,11 @@ class TrainConfig:
                 f"returns, actions) with a positive sum, got {weights}"
             )
         recon = tuple(self.recon_weights)
-        if len(recon) != 3 or not all(math.isfinite(w) and w >= 0 for w in recon) or sum(recon) <= 0:
+        if (
+            len(recon) != 3
+            or not all(math.isfinite(w) and w >= 0 for w in recon)
+            or sum(recon) <= 0
+        ):
             raise ValueError(
                 "recon_weights must be three finite non-negative weights of the reconstruction "
                 f"terms (returns, states, actions) with a positive sum, got {recon}"

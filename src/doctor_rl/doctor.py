@@ -158,10 +158,7 @@ def joint_loss(
     )
     losses["td"] = temporal["td"]
     losses["q_mean"] = temporal["q_mean"].detach()
-    losses["loss"] = (
-        _weighted_recon(losses, config)
-        + config.td_weight * losses["td"]
-    )
+    losses["loss"] = _weighted_recon(losses, config) + config.td_weight * losses["td"]
     return losses
 
 
