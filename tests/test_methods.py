@@ -92,3 +92,57 @@ def test_the_registry_names_the_d3rlpy_family_beside_ours() -> None:
     assert [is_external(m) for m in ("doctor", "dt", "iql", "bc")] == [False, False, True, True]
     with pytest.raises(ValueError, match=r"method must be one of doctor, .*, bc, got 'ppo'"):
         is_external("ppo")
+
+
+@pytest.mark.parametrize("name", list(METHODS))
+def test_acting_sees_what_training_showed(
+    name: str, tiny_maze: EpisodeDataset, tmp_path: Path
+) -> None:
+    """Replaying a data episode through the policy (its observations, rewards and, in
+    the history, its actions) gives at every step the action the model predicts for the
+    training window that ends at that step, in the view training used for it: returns-
+    to-go and states up to t, actions before t, the step inside the episode as the
+    timestep. A history that drifted from the training windows by one step, a return
+    token updated differently from the data's return-to-go, or timesteps counted from
+    elsewhere would all break this."""
+    from doctor_rl.model import inference_view
+    from doctor_rl.train import batch_to_tensors
+
+    config = preset("tiny", method=name)  # type: ignore[arg-type]
+    Trainer(config, tmp_path / "run", dataset=tiny_maze, progress=False).train()
+    agent = doctor_rl.load(tmp_path / "run")
+    context = config.resolved_context()
+    returns_to_go = tiny_maze.returns_to_go(config.discount)
+    lengths = tiny_maze.episode_lengths
+    episode = int(np.argmax(lengths))
+    start, length = int(tiny_maze.episode_starts[episode]), int(lengths[episode])
+    assert length >= context + 3
+    policy = agent.batched_policy(np.array([returns_to_go[start]]), DoubleCheckConfig(1))
+    transformer = getattr(agent.model, "transformer", None)
+    for t in range(context + 3):
+        step = start + t
+        acted = policy.act(tiny_maze.observations[step][None].copy())
+        policy.actions[-1] = tiny_maze.actions[step][None].astype(np.float32)
+        policy.observe(np.array([tiny_maze.rewards[step]]))
+        first = max(0, t - context + 1)
+        index = start + first + np.arange(context)  # the window's steps (all in the episode)
+        window = {
+            "observations": tiny_maze.observations[index][None].copy(),
+            "actions": tiny_maze.actions[index][None].copy(),
+            "rewards": tiny_maze.rewards[index][None].copy(),
+            "returns_to_go": returns_to_go[index][None].astype(np.float32),
+            "terminations": np.zeros((1, context), dtype=bool),
+            "episode_ends": np.zeros((1, context), dtype=bool),
+            "timesteps": (first + np.arange(context))[None].astype(np.int64),
+            "mask": np.ones((1, context), dtype=bool),
+        }
+        batch = batch_to_tensors(window, agent.normalization)
+        inputs = (batch["returns_to_go"], batch["states"], batch["actions"], batch["timesteps"])
+        position = t - first
+        with torch.no_grad():
+            if transformer is None:  # DT: the causal output at s_t
+                trained = agent.model(*inputs)[0, position]
+            else:
+                view = torch.from_numpy(inference_view(context, position))
+                trained = transformer(*inputs, view)["actions"][0, position]
+        np.testing.assert_allclose(acted[0], trained.numpy(), atol=1e-5, err_msg=f"step {t}")
