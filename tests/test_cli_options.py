@@ -93,6 +93,19 @@ def test_every_command_is_guarded_and_every_int_option_has_a_minimum() -> None:
         (["benchmark", "--steps", "-3", "--out", "OUT"], "--steps must be at least 1, got -3"),
         (["train", "--task", "maze2d-umaze", "--out", ""], "--out must not be empty"),
         (
+            ["train", "--mask-ratios", "1.0,all", "--out", "OUT"],
+            "--mask-ratios must be comma-separated numbers, got '1.0,all'",
+        ),
+        (["train", "--mask-ratios", "0", "--out", "OUT"], "mask_ratios must be keep ratios"),
+        (
+            ["benchmark", "--recon-weights", "0,1", "--out", "OUT"],
+            "recon_weights must be three finite non-negative weights",
+        ),
+        (
+            ["experiment", "alignment", "--recon-weights", "0,0,0", "--out", "OUT"],
+            "recon_weights must be three finite non-negative weights",
+        ),
+        (
             ["train", "--task", "maze2d-umaze", "--dataset", " ", "--out", "OUT"],
             "--dataset must not be empty",
         ),

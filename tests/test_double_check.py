@@ -258,6 +258,14 @@ def test_cli_train_and_eval(minari_root: Path, tmp_path: Path) -> None:
     assert trained.exit_code == 0, trained.output
     again = runner.invoke(app, ["train", "--preset", "tiny", "--out", str(run), "--quiet"])
     assert again.exit_code == 2 and "--resume" in again.output
+    masked = tmp_path / "masked"
+    options = ["--mask-ratios", "1.0", "--recon-weights", "0,0,1"]
+    args = ["train", "--task", "maze2d-umaze", "--preset", "tiny", "--out", str(masked), "--quiet"]
+    assert runner.invoke(app, [*args, *options]).exit_code == 0
+    config = json.loads((masked / "config.json").read_text())
+    assert config["mask_ratios"] == [1.0] and config["recon_weights"] == [0.0, 0.0, 1.0]
+    resumed = runner.invoke(app, ["train", "--resume", "--out", str(masked), *options, "--quiet"])
+    assert resumed.exit_code == 0, resumed.output  # the run's own values are no contradiction
     out = tmp_path / "eval.json"
     evaluated = runner.invoke(
         app,

@@ -233,6 +233,8 @@ def test_resume_refuses_a_damaged_checkpoint(
         (["--seed", "5"], "--seed 5 .the run's: 0"),
         (["--method", "dt"], "--method dt .the run's: doctor"),
         (["--preset", "cpu"], "--preset cpu .the run's sizes are not its"),
+        (["--mask-ratios", "1.0"], r"--mask-ratios \(1.0,\) .the run's: \(0.6, 0.7"),
+        (["--recon-weights", "0,0,1"], r"--recon-weights \(0.0, 0.0, 1.0\) .the run's: \(1.0"),
     ],
 )
 def test_resume_refuses_options_that_contradict_the_run(

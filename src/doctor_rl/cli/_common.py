@@ -154,5 +154,39 @@ TaskOpt = Annotated[
 ThreadsOpt = Annotated[int | None, typer.Option(help="torch threads.")]
 
 
+MaskRatiosOpt = Annotated[
+    str | None,
+    typer.Option(
+        help="Doctor / MTM: keep ratios, one drawn per modality and batch, comma-separated "
+        "(preset: 0.6,0.7,0.8,0.85,0.9,0.95,1.0; 1.0 keeps the whole history). DT has no "
+        "masks and ignores it."
+    ),
+]
+ReconWeightsOpt = Annotated[
+    str | None,
+    typer.Option(
+        help="Doctor / MTM: weights of the returns, states and actions reconstruction terms "
+        "(preset: 1,1,1; 0,0,1 trains on the actions alone). DT ignores it."
+    ),
+]
+
+
+def masking_overrides(mask_ratios: str | None, recon_weights: str | None) -> dict[str, Any]:
+    """The config fields ``--mask-ratios`` and ``--recon-weights`` set (tuples of
+    floats); the config checks their values where it is built."""
+    chosen: dict[str, Any] = {}
+    for option, key, text in (
+        ("--mask-ratios", "mask_ratios", mask_ratios),
+        ("--recon-weights", "recon_weights", recon_weights),
+    ):
+        if text is None:
+            continue
+        try:
+            chosen[key] = tuple(float(v) for v in text.split(",") if v.strip())
+        except ValueError:
+            raise ValueError(f"{option} must be comma-separated numbers, got {text!r}") from None
+    return chosen
+
+
 def _floats(text: str | None) -> list[float] | None:
     return None if text is None else [float(v) for v in text.split(",") if v.strip()]

@@ -10,11 +10,14 @@ import typer
 
 from doctor_rl.cli._common import (
     EVAL_MODES,
+    MaskRatiosOpt,
+    ReconWeightsOpt,
     ThreadsOpt,
     _clean_errors,
     _floats,
     app,
     experiment_app,
+    masking_overrides,
 )
 
 
@@ -95,6 +98,8 @@ def experiment_alignment(
         int | None, typer.Option(help="n of Doctor's n-step TD target (preset: 1).")
     ] = None,
     threads: Annotated[int | None, typer.Option(help="torch threads for training.")] = None,
+    mask_ratios: MaskRatiosOpt = None,
+    recon_weights: ReconWeightsOpt = None,
     quiet: Annotated[bool, typer.Option("--quiet")] = False,
 ) -> None:
     """E2 (and E3 with --remove-top, E4 with --num-candidates): achieved vs target return."""
@@ -116,6 +121,7 @@ def experiment_alignment(
         "threads": threads,
     }
     overrides: dict[str, Any] = {k: v for k, v in given.items() if v is not None}
+    overrides.update(masking_overrides(mask_ratios, recon_weights))
     # The configs and the double check check their own fields (names, allowed values)
     # before anything is trained.
     for method in method_list:

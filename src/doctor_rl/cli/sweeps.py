@@ -9,10 +9,13 @@ from typing import Annotated, Any
 import typer
 
 from doctor_rl.cli._common import (
+    MaskRatiosOpt,
+    ReconWeightsOpt,
     ThreadsOpt,
     _clean_errors,
     app,
     baselines_app,
+    masking_overrides,
 )
 
 
@@ -35,6 +38,8 @@ def benchmark_command(
     ] = None,
     threads: ThreadsOpt = None,
     device: Annotated[str | None, typer.Option(help="torch device of the cells.")] = None,
+    mask_ratios: MaskRatiosOpt = None,
+    recon_weights: ReconWeightsOpt = None,
     quiet: Annotated[bool, typer.Option("--quiet")] = False,
     dry_run: Annotated[
         bool, typer.Option("--dry-run", help="List the cells and where each stands; run none.")
@@ -44,7 +49,7 @@ def benchmark_command(
 
     from doctor_rl.experiments.benchmark import cell_state, format_table, plan_cells, run_benchmark
 
-    overrides: dict[str, Any] = {}
+    overrides: dict[str, Any] = masking_overrides(mask_ratios, recon_weights)
     for key, value in (("steps", steps), ("threads", threads), ("device", device)):
         if value is not None:
             overrides[key] = value

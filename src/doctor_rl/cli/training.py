@@ -9,8 +9,11 @@ import typer
 
 from doctor_rl.cli._common import (
     EVAL_MODES,
+    MaskRatiosOpt,
+    ReconWeightsOpt,
     _clean_errors,
     app,
+    masking_overrides,
 )
 
 if TYPE_CHECKING:
@@ -53,6 +56,8 @@ def train(
     device: Annotated[
         str | None, typer.Option(help="torch device, e.g. cuda (default cpu).")
     ] = None,
+    mask_ratios: MaskRatiosOpt = None,
+    recon_weights: ReconWeightsOpt = None,
     resume: Annotated[bool, typer.Option("--resume", help="Continue the run in --out.")] = False,
     quiet: Annotated[bool, typer.Option("--quiet", help="No progress bar.")] = False,
 ) -> None:
@@ -73,6 +78,9 @@ def train(
         "td_steps": td_steps,
         "bf16": bf16,
         "device": device,
+        "mask_ratios": None,
+        "recon_weights": None,
+        **masking_overrides(mask_ratios, recon_weights),
     }
     if resume and (run_dir / "config.json").is_file():
         # The run's config is the one used; an option given that says otherwise is refused
@@ -98,7 +106,15 @@ def train(
             config.runtime.threads = threads
     else:
         overrides: dict[str, Any] = {"seed": 0 if seed is None else seed, "dataset": dataset}
-        for key in ("discount", "value_design", "td_steps", "bf16", "device"):
+        for key in (
+            "discount",
+            "value_design",
+            "td_steps",
+            "bf16",
+            "device",
+            "mask_ratios",
+            "recon_weights",
+        ):
             if chosen[key] is not None:
                 overrides[key] = chosen[key]
         for key, value in (("steps", steps), ("threads", threads)):
