@@ -350,3 +350,20 @@ def test_a_run_keeps_its_newest_checkpoints_and_no_interrupted_save(
         progress=False,
     ).train()
     assert len(list((everything / "checkpoints").glob("step_*"))) == 3
+
+
+def test_a_finished_run_is_reused_only_for_its_own_config(
+    tiny_maze: EpisodeDataset, tmp_path: Path
+) -> None:
+    """Experiments reuse a finished run folder; one trained with another config used to
+    be taken as it was, silently."""
+    from doctor_rl.train import train_or_reuse
+
+    config = preset("tiny")
+    Trainer(config, tmp_path / "run", dataset=tiny_maze, progress=False).train()
+    assert train_or_reuse(preset("tiny", threads=1), tmp_path / "run", tiny_maze, False) == 0.0
+    other = preset("tiny", recon_weights=(0.0, 0.0, 1.0))
+    with pytest.raises(
+        ValueError, match=r"another config \(recon_weights: \(1.0, 1.0, 1.0\) there"
+    ):
+        train_or_reuse(other, tmp_path / "run", tiny_maze, False)

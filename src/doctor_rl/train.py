@@ -374,6 +374,16 @@ def train_or_reuse(
     it stopped on the way. ``dataset``: None loads the config's. Returns the seconds spent."""
     existing = latest_checkpoint(run_dir)
     if existing is not None and int(existing.name.split("_")[1]) >= config.steps:
+        # Reused only if it is the run asked for (a resume checks this in the Trainer).
+        saved = _resume_fixed(TrainConfig.load(run_dir / "config.json"))
+        wanted = _resume_fixed(config)
+        differ = sorted(k for k in set(saved) | set(wanted) if saved.get(k) != wanted.get(k))
+        if differ:
+            raise ValueError(
+                f"{run_dir} holds a run trained with another config ("
+                + "; ".join(f"{k}: {saved.get(k)!r} there, {wanted.get(k)!r} asked" for k in differ)
+                + "); remove it or choose another output folder"
+            )
         return 0.0
     started = time.perf_counter()
     Trainer(config, run_dir, dataset=dataset, progress=progress).train(resume=existing is not None)
