@@ -376,3 +376,21 @@ def test_d3rlpy_baselines_train_in_their_own_environment(maze_data: Path, tmp_pa
     log = (out / "runs" / "maze2d-umaze__iql__s0" / "worker.log").read_text()
     assert "step" in log
     assert not (out / "runs" / "maze2d-umaze__iql__s0" / "data.npz").exists()
+
+
+def test_a_finished_cell_counts_only_for_its_own_config(maze_data: Path, tmp_path: Path) -> None:
+    """A sweep with other settings into a folder of finished cells took them as done;
+    now it stops, naming what differs."""
+    cell = Cell("maze2d-umaze", "mtm", 0, "tiny", episodes=2, num_candidates=2)
+    out = tmp_path / "bench"
+    run_cell(cell, out)
+    assert cell_state(cell, out) == "done"
+    threads = Cell("maze2d-umaze", "mtm", 0, "tiny", 2, 2, {"threads": 1})
+    assert cell_state(threads, out) == "done"  # how it runs is not what it computes
+    for overrides, field in (
+        ({"steps": 9}, "steps"),
+        ({"recon_weights": (0.0, 0.0, 1.0)}, "recon_weights"),
+    ):
+        other = Cell("maze2d-umaze", "mtm", 0, "tiny", 2, 2, overrides)
+        with pytest.raises(ValueError, match=rf"another config \({field}: .* there, .* asked"):
+            cell_state(other, out)

@@ -98,7 +98,7 @@ def truncate_csv(path: Path, column: str, last: int) -> None:
             writer.writerows(kept)
 
 
-def _resume_fixed(config: TrainConfig) -> dict[str, Any]:
+def resume_fixed(config: TrainConfig) -> dict[str, Any]:
     """The settings a resumed run must share with the run it continues, by name
     (``runtime.device``); the step budget and RESUME_MAY_CHANGE are left out."""
     data = config.to_dict()
@@ -165,7 +165,7 @@ class Trainer:
         if existing is not None:
             saved = TrainConfig.load(self.run_dir / "config.json")
             # What a resume may change: the budget and how the run is executed / logged.
-            before, now = _resume_fixed(saved), _resume_fixed(self.config)
+            before, now = resume_fixed(saved), resume_fixed(self.config)
             if before != now:
                 differ = "; ".join(
                     f"{k}: {before.get(k)!r} in the run, {now.get(k)!r} asked"
@@ -375,8 +375,8 @@ def train_or_reuse(
     existing = latest_checkpoint(run_dir)
     if existing is not None and int(existing.name.split("_")[1]) >= config.steps:
         # Reused only if it is the run asked for (a resume checks this in the Trainer).
-        saved = _resume_fixed(TrainConfig.load(run_dir / "config.json"))
-        wanted = _resume_fixed(config)
+        saved = resume_fixed(TrainConfig.load(run_dir / "config.json"))
+        wanted = resume_fixed(config)
         differ = sorted(k for k in set(saved) | set(wanted) if saved.get(k) != wanted.get(k))
         if differ:
             raise ValueError(

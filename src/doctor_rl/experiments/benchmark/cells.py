@@ -70,18 +70,9 @@ def _checkpoint_folders(run_dir: Path) -> list[Path]:
 
 def _train_ours(cell: Cell, run_dir: Path, progress: bool) -> tuple[Any, int | None, list[Path]]:
     from doctor_rl.checkpoint import latest_checkpoint
-    from doctor_rl.methods import preset
     from doctor_rl.train import train_or_reuse
 
-    config = preset(
-        cell.preset,
-        task=cell.task,
-        method=cell.method,
-        seed=cell.seed,
-        # Every checkpoint is evaluated (the learning curves), and evaluated again when
-        # the double-check config changes: a cell keeps them all.
-        **{"keep_checkpoints": 0, **cell.overrides},
-    )
+    config = cell_config(cell)
     existing = latest_checkpoint(run_dir)
     resumed_from = int(existing.name.split("_")[1]) if existing is not None else None
     train_or_reuse(config, run_dir, progress=progress)
@@ -134,10 +125,49 @@ def finished_cell(cell: Cell, out: Path) -> dict[str, Any] | None:
     if not path.exists():
         return None
     finished: dict[str, Any] = json.loads(path.read_text())
+    _check_cell_config(cell, finished, path)
     check = _double_check(cell)
     if check is not None and finished.get("double_check") != check.to_dict():
         return None
     return finished
+
+
+def cell_config(cell: Cell) -> Any:
+    """The TrainConfig a cell of one of our methods trains with."""
+    from doctor_rl.methods import preset
+
+    return preset(
+        cell.preset,
+        task=cell.task,
+        method=cell.method,
+        seed=cell.seed,
+        # Every checkpoint is evaluated (the learning curves), and evaluated again when
+        # the double-check config changes: a cell keeps them all.
+        **{"keep_checkpoints": 0, **cell.overrides},
+    )
+
+
+def _check_cell_config(cell: Cell, finished: dict[str, Any], path: Path) -> None:
+    """A finished cell of our methods counts only for the config the sweep asks for (a
+    sweep with another --steps, --mask-ratios or --recon-weights into the same folder
+    took its cells as done); a differing one is refused, naming the fields."""
+    from doctor_rl.config import TrainConfig
+    from doctor_rl.methods import METHODS
+    from doctor_rl.train import resume_fixed
+
+    if cell.method not in METHODS:
+        return
+    saved, asked = TrainConfig.from_dict(finished["config"], f"{path}: config"), cell_config(cell)
+    # What a resume may change, the step budget aside: a cell's steps are its budget.
+    recorded = {**resume_fixed(saved), "steps": saved.steps}
+    wanted = {**resume_fixed(asked), "steps": asked.steps}
+    differ = sorted(k for k in set(recorded) | set(wanted) if recorded.get(k) != wanted.get(k))
+    if differ:
+        raise ValueError(
+            f"{path} was made with another config ("
+            + "; ".join(f"{k}: {recorded.get(k)!r} there, {wanted.get(k)!r} asked" for k in differ)
+            + "); give this sweep another --out"
+        )
 
 
 def cell_state(cell: Cell, out: Path) -> str:
