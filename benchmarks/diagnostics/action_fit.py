@@ -72,7 +72,7 @@ def main() -> None:
     args = parser.parse_args()
     started = time.perf_counter()
     torch.set_num_threads(1)
-    rows, datasets = [], {}
+    rows, datasets, configs = [], {}, {}
     for run in args.runs:
         first = load(run)
         config = first.config
@@ -91,6 +91,7 @@ def main() -> None:
         order = torch.from_numpy(np.random.default_rng(args.seed).permutation(args.windows))
         shuffled_batch = {**batch, "returns_to_go": batch["returns_to_go"][order]}
         datasets[str(run)] = first.dataset_record
+        configs[str(run)] = config.to_dict()
         kept = sorted((run / "checkpoints").glob("step_*"))
         for checkpoint in (c for c in kept if (c / "state.json").is_file()):
             agent = load(checkpoint)
@@ -126,7 +127,7 @@ def main() -> None:
             "window_seed": args.seed,
             "rows": rows,
             "datasets": datasets,
-            "configs": {str(r): load(r).config.to_dict() for r in args.runs},
+            "configs": configs,
             "code_version": code_version(),
             "wall_s": round(time.perf_counter() - started, 1),
         },

@@ -108,6 +108,22 @@ def resume_fixed(config: TrainConfig) -> dict[str, Any]:
     return data
 
 
+def config_differences(
+    saved: TrainConfig, asked: TrainConfig, *, steps: bool = False, there: str = "there"
+) -> str:
+    """The fields of :func:`resume_fixed` in which ``saved`` and ``asked`` differ, as
+    ``"field: a <there>, b asked; …"`` (empty when none); ``steps``: the step budget
+    counts too (a finished benchmark cell's steps are its budget)."""
+    before, now = resume_fixed(saved), resume_fixed(asked)
+    if steps:
+        before["steps"], now["steps"] = saved.steps, asked.steps
+    return "; ".join(
+        f"{k}: {before.get(k)!r} {there}, {now.get(k)!r} asked"
+        for k in sorted(set(before) | set(now))
+        if before.get(k) != now.get(k)
+    )
+
+
 class Trainer:
     def __init__(
         self,
@@ -165,13 +181,8 @@ class Trainer:
         if existing is not None:
             saved = TrainConfig.load(self.run_dir / "config.json")
             # What a resume may change: the budget and how the run is executed / logged.
-            before, now = resume_fixed(saved), resume_fixed(self.config)
-            if before != now:
-                differ = "; ".join(
-                    f"{k}: {before.get(k)!r} in the run, {now.get(k)!r} asked"
-                    for k in sorted(set(before) | set(now))
-                    if before.get(k) != now.get(k)
-                )
+            differ = config_differences(saved, self.config, there="in the run")
+            if differ:
                 raise ValueError(
                     f"{self.run_dir}/config.json differs from this run's config ({differ}); "
                     "resume with the same config (only --steps and the thread count may change)"
@@ -375,14 +386,11 @@ def train_or_reuse(
     existing = latest_checkpoint(run_dir)
     if existing is not None and int(existing.name.split("_")[1]) >= config.steps:
         # Reused only if it is the run asked for (a resume checks this in the Trainer).
-        saved = resume_fixed(TrainConfig.load(run_dir / "config.json"))
-        wanted = resume_fixed(config)
-        differ = sorted(k for k in set(saved) | set(wanted) if saved.get(k) != wanted.get(k))
+        differ = config_differences(TrainConfig.load(run_dir / "config.json"), config)
         if differ:
             raise ValueError(
-                f"{run_dir} holds a run trained with another config ("
-                + "; ".join(f"{k}: {saved.get(k)!r} there, {wanted.get(k)!r} asked" for k in differ)
-                + "); remove it or choose another output folder"
+                f"{run_dir} holds a run trained with another config ({differ}); "
+                "remove it or choose another output folder"
             )
         return 0.0
     started = time.perf_counter()

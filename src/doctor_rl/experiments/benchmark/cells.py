@@ -11,6 +11,7 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, Literal
 
+from doctor_rl.config import TrainConfig
 from doctor_rl.files import (
     held_elsewhere,
     locked,
@@ -132,7 +133,7 @@ def finished_cell(cell: Cell, out: Path) -> dict[str, Any] | None:
     return finished
 
 
-def cell_config(cell: Cell) -> Any:
+def cell_config(cell: Cell) -> TrainConfig:
     """The TrainConfig a cell of one of our methods trains with."""
     from doctor_rl.methods import preset
 
@@ -151,22 +152,16 @@ def _check_cell_config(cell: Cell, finished: dict[str, Any], path: Path) -> None
     """A finished cell of our methods counts only for the config the sweep asks for (a
     sweep with another --steps, --mask-ratios or --recon-weights into the same folder
     took its cells as done); a differing one is refused, naming the fields."""
-    from doctor_rl.config import TrainConfig
     from doctor_rl.methods import METHODS
-    from doctor_rl.train import resume_fixed
+    from doctor_rl.train import config_differences
 
     if cell.method not in METHODS:
         return
-    saved, asked = TrainConfig.from_dict(finished["config"], f"{path}: config"), cell_config(cell)
-    # What a resume may change, the step budget aside: a cell's steps are its budget.
-    recorded = {**resume_fixed(saved), "steps": saved.steps}
-    wanted = {**resume_fixed(asked), "steps": asked.steps}
-    differ = sorted(k for k in set(recorded) | set(wanted) if recorded.get(k) != wanted.get(k))
+    saved = TrainConfig.from_dict(finished["config"], f"{path}: config")
+    differ = config_differences(saved, cell_config(cell), steps=True)
     if differ:
         raise ValueError(
-            f"{path} was made with another config ("
-            + "; ".join(f"{k}: {recorded.get(k)!r} there, {wanted.get(k)!r} asked" for k in differ)
-            + "); give this sweep another --out"
+            f"{path} was made with another config ({differ}); give this sweep another --out"
         )
 
 
