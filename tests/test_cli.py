@@ -25,6 +25,11 @@ def test_build_info_list(minari_root: Path) -> None:
     assert payload["return_min"] <= payload["return_mean"] <= payload["return_max"]
     listing = runner.invoke(app, ["data", "list"])
     assert "doctor-rl/maze2d-umaze-v0" in listing.output
+    rows = {line.split()[0]: line for line in listing.output.splitlines()[1:] if line.strip()}
+    # What `data build` can make is listed as buildable, Adroit (no recipe) as load only.
+    assert "missing (buildable)" in rows["hopper-medium-replay"], listing.output
+    assert "missing (buildable)" in rows["maze2d-large"], listing.output
+    assert "missing (load only)" in rows["pen-cloned"], listing.output
     again = runner.invoke(app, ["data", "build", "maze2d-umaze", "--steps", "2500", "--quiet"])
     assert again.exit_code == 2 and "--force" in again.output
 

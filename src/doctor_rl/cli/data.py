@@ -158,7 +158,8 @@ def data_list() -> None:
         ids = [task.local_dataset_id] + ([task.minari_id] if task.minari_id else [])
         known.update(ids)
         present = [i for i in ids if minari_io.is_local(i)]
-        buildable = "buildable" if task.family == "maze2d" else "load only"
+        # Every family but Adroit has a local recipe (data/build.py: build_dataset).
+        buildable = "load only" if task.family == "adroit" else "buildable"
         status = ", ".join(present) if present else f"missing ({buildable})"
         typer.echo(f"  {name:<28} {status}")
     root = minari_io.datasets_root()
