@@ -224,6 +224,9 @@ def test_report_sums_and_marks_local_data(tmp_path: Path) -> None:
     assert "| a | 20.0 ± 10.0 (2) |" in text and "| **Sum** | 25.0 |" in text
     assert "| **Sum** | 36.0 |" in text  # best: 30 + 6
     assert "| b | 5.0 (1) |" in text  # one seed: no spread to show
+    # Rounded once, to what the table shows: 73.354 is 73.4 (by way of 73.35 it read 73.3).
+    (tmp_path / "cells" / "3.json").write_text(json.dumps(cell("c", "doctor", 0, 73.354, 73.354)))
+    assert "| c | 73.4 (1) |" in format_table(report(tmp_path))
     assert "comparable inside doctor-rl only" in text
     # The learning curve: per checkpoint step, mean and std over the seeds.
     assert summary["table"]["a"]["doctor"]["curve"] == {

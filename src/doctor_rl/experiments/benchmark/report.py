@@ -80,7 +80,9 @@ def report(out: Path) -> dict[str, Any]:
             entry: dict[str, Any] = {"seeds": sorted(c["cell"]["seed"] for c in mine)}
             for which in ("last", "best"):
                 mean, std = _mean_std([c[which]["normalized_mean"] for c in mine])
-                entry[which] = {"mean": round(mean, 2), "std": round(std, 2)}
+                # Unrounded: the table rounds once, to what it shows (73.354 → 73.4, not
+                # 73.35 → "73.3").
+                entry[which] = {"mean": mean, "std": std}
             walls = [w for w in map(_train_wall, mine) if w is not None]
             entry["curve"] = _curve(mine)
             entry["train_wall_s"] = round(float(np.mean(walls)), 1) if walls else None
