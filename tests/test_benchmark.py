@@ -397,3 +397,30 @@ def test_a_finished_cell_counts_only_for_its_own_config(maze_data: Path, tmp_pat
         other = Cell("maze2d-umaze", "mtm", 0, "tiny", 2, 2, overrides)
         with pytest.raises(ValueError, match=rf"another config \({field}: .* there, .* asked"):
             cell_state(other, out)
+
+
+def test_a_d3rlpy_server_slow_to_exit_is_killed_not_raised(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """A sweep was lost when the policy server took longer than close()'s wait to exit
+    (TimeoutExpired after every answer was in); now the idle server is killed."""
+    import sys
+
+    from doctor_rl.baselines import d3rlpy_adapter
+    from doctor_rl.data.normalization import Normalization
+
+    server = tmp_path / "server.py"  # says ready, takes the stop request, never exits
+    server.write_text(
+        "import sys, time\n"
+        "sys.stdout.write('ready\\n'); sys.stdout.flush()\n"
+        "sys.stdin.buffer.read(4)\n"
+        "time.sleep(600)\n"
+    )
+    job = tmp_path / "job.json"
+    job.write_text(json.dumps({"act_dim": 2}))
+    monkeypatch.setenv("DOCTOR_RL_D3RLPY_PYTHON", sys.executable)
+    monkeypatch.setattr(d3rlpy_adapter, "WORKER", server)
+    norm = Normalization([0.0], [1.0], 1.0, 0.0, 1.0, 0.5)
+    policy = d3rlpy_adapter.D3rlpyPolicy(job, tmp_path / "weights.safetensors", norm)
+    policy.close(timeout=0.5)
+    assert policy.process.poll() is not None  # gone, and close() did not raise

@@ -214,11 +214,19 @@ class D3rlpyPolicy:
     def observe(self, rewards: np.ndarray) -> None:
         pass
 
-    def close(self) -> None:
-        if self.process.poll() is None:
+    def close(self, timeout: float = 30.0) -> None:
+        """Ask the server to stop. Every answer is in by now, so a server that has not
+        exited after ``timeout`` seconds (a slow exit, or a sweep that was paused while
+        it waited) is killed instead of failing the evaluation."""
+        if self.process.poll() is not None:
+            return
+        try:
             self._stdin.write(struct.pack("<I", 0))
             self._stdin.flush()
-            self.process.wait(timeout=30)
+            self.process.wait(timeout=timeout)
+        except (subprocess.TimeoutExpired, BrokenPipeError):
+            self.process.kill()
+            self.process.wait()
 
 
 class D3rlpyAgent:
