@@ -150,6 +150,7 @@ def data_info(
 def data_list() -> None:
     """List the tasks with a dataset on this machine, and other local Minari datasets."""
     from doctor_rl.data import minari_io
+    from doctor_rl.data.build import has_local_recipe
     from doctor_rl.tasks import TASKS
 
     typer.echo(f"Minari folder: {minari_io.datasets_root()}")
@@ -158,8 +159,7 @@ def data_list() -> None:
         ids = [task.local_dataset_id] + ([task.minari_id] if task.minari_id else [])
         known.update(ids)
         present = [i for i in ids if minari_io.is_local(i)]
-        # Every family but Adroit has a local recipe (data/build.py: build_dataset).
-        buildable = "load only" if task.family == "adroit" else "buildable"
+        buildable = "buildable" if has_local_recipe(task) else "load only"
         status = ", ".join(present) if present else f"missing ({buildable})"
         typer.echo(f"  {name:<28} {status}")
     root = minari_io.datasets_root()

@@ -24,6 +24,12 @@ class BuildResult:
     build_seconds: float
 
 
+def has_local_recipe(task: Task) -> bool:
+    """Whether :func:`build_dataset` can make the task's data here (Adroit's cloned data
+    needs human demonstrations that no package ships)."""
+    return task.family != "adroit"
+
+
 def build_dataset(
     task_name: str,
     steps: int | None = None,
@@ -44,7 +50,7 @@ def build_dataset(
     behaviour folder then gets its own name, so a quick run never mixes with a full one).
     """
     task = get_task(task_name)
-    if task.family == "adroit":
+    if not has_local_recipe(task):
         raise NotImplementedError(
             f"no local recipe for {task_name}: Adroit's cloned data needs human "
             "demonstrations that no package ships; load Minari's D4RL/*/cloned-v2 or a D4RL HDF5"
