@@ -84,8 +84,9 @@ def play(agent: Any, clamp: int | None, episodes: int, hold: bool = False) -> di
     return {
         "max_timestep": agent.normalization.max_timestep if clamp is None else clamp,
         "token": "held at the target" if hold else "R <- R - r (bounded), as acting does",
-        "normalized_mean": round(float(result.normalized.mean()), 2),
-        "normalized_std": round(float(result.normalized.std()), 2),
+        # Unrounded: a reader rounds once, to what it shows (as `doctor-rl report` does).
+        "normalized_mean": float(result.normalized.mean()),
+        "normalized_std": float(result.normalized.std()),
         "returns": [round(float(r), 1) for r in result.returns],
         "lengths": [int(n) for n in result.lengths],
     }
