@@ -127,6 +127,33 @@ def test_bad_mask_settings_are_refused() -> None:
         sample_training_mask(np.random.default_rng(0), 4, (0.2,), (1.0, 0.0, 0.0), max_tries=50)
 
 
+@pytest.mark.parametrize("attention", ["bidirectional", "causal"])
+def test_causal_attention_hides_later_tokens_from_the_reconstruction(attention: str) -> None:
+    """``model.attention = "causal"`` (the issue-21 diagnostic): the action read at step 2
+    does not move when later returns and states change; the paper's bidirectional
+    model's does. ``predict_at`` reads what ``forward`` computes, in both."""
+    torch.manual_seed(0)
+    config = ModelConfig(width=32, heads=2, dropout=0.0, value_width=32, attention=attention)  # type: ignore[arg-type]
+    model = Doctor(OBS, ACT, K, config, "causal").eval().transformer
+    returns, states, actions, timesteps = _inputs()
+    visible = torch.from_numpy(inference_view(K, 4))  # steps 3 and 4 visible after step 2
+    changed_r, changed_s = returns.clone(), states.clone()
+    changed_r[:, 3:] += 1.0
+    changed_s[:, 3:] = -changed_s[:, 3:]
+    with torch.no_grad():
+        base = model(returns, states, actions, timesteps, visible)["actions"][:, 2]
+        moved = model(changed_r, changed_s, actions, timesteps, visible)["actions"][:, 2]
+        full = model(returns, states, actions, timesteps, visible)["actions"][:, 4]
+        read = model.predict_at(returns, states, actions, timesteps, visible, 4)["actions"]
+    torch.testing.assert_close(read, full)
+    assert torch.allclose(base, moved) == (attention == "causal")
+
+
+def test_bad_attention_is_refused() -> None:
+    with pytest.raises(ValueError, match=r"model\.attention must be 'bidirectional' or 'causal'"):
+        ModelConfig(attention="sideways")  # type: ignore[arg-type]
+
+
 def _values(
     doctor: Doctor,
     returns: torch.Tensor,

@@ -44,6 +44,10 @@ class ModelConfig:
     timestep_embedding: bool = True  # add the absolute timestep, as DT does (METHOD.md §2)
     max_timestep: int = 1000  # largest timestep the embedding covers (longer episodes clip)
     value_width: int = 512  # hidden width of the Q head (paper: one 512-wide ReLU layer)
+    # Attention of the reconstruction pass. "bidirectional" is the paper's and MTM's model;
+    # "causal" (a diagnostic, issue 21) lets each token see only itself and the tokens
+    # before it in the order R_0, s_0, a_0, R_1, …, as DT's does.
+    attention: Literal["bidirectional", "causal"] = "bidirectional"
 
     def __post_init__(self) -> None:
         for name in (
@@ -63,6 +67,10 @@ class ModelConfig:
             )
         if not (math.isfinite(self.dropout) and 0.0 <= self.dropout < 1.0):
             raise ValueError(f"model.dropout must be in [0, 1), got {self.dropout!r}")
+        if self.attention not in ("bidirectional", "causal"):
+            raise ValueError(
+                f"model.attention must be 'bidirectional' or 'causal', got {self.attention!r}"
+            )
 
 
 @dataclass

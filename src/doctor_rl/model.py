@@ -192,6 +192,7 @@ class MaskedTrajectoryModel(nn.Module):
         # Token order of the value pass: s_0, a_0, s_1, a_1, …
         sa = [token_index(t, m) for t in range(context) for m in (STATE, ACTION)]
         self.register_buffer("_value_tokens", torch.tensor(sa), persistent=False)
+        self._causal = config.attention == "causal"
 
     # ------------------------------------------------------------------ tokens
     def embed(self, returns: Tensor, states: Tensor, actions: Tensor, timesteps: Tensor) -> Tensor:
@@ -229,7 +230,7 @@ class MaskedTrajectoryModel(nn.Module):
         """
         hidden = self._decoder_input(returns, states, actions, timesteps, visible)
         batch, length, width = hidden.shape
-        decoded = self.decoder_norm(run_blocks(self.decoder, hidden))
+        decoded = self.decoder_norm(run_blocks(self.decoder, hidden, self._causal))
         latents = decoded.reshape(batch, length // NUM_MODALITIES, NUM_MODALITIES, width)
         return {
             "returns": self.return_head(latents[:, :, RETURN]).squeeze(-1),
@@ -255,7 +256,7 @@ class MaskedTrajectoryModel(nn.Module):
         hidden = self._decoder_input(returns, states, actions, timesteps, visible)
         state, action = token_index(position, STATE), token_index(position, ACTION)
         rows = slice(int(state), int(action) + 1)  # the two tokens are adjacent
-        decoded = self._decode_rows(hidden, rows, False)
+        decoded = self._decode_rows(hidden, rows, self._causal)
         return {
             "actions": torch.tanh(self.action_head(decoded[:, 1])),
             "state_latents": decoded[:, 0],
@@ -288,7 +289,8 @@ class MaskedTrajectoryModel(nn.Module):
         mask token at every other place, plus the decoder's position embedding."""
         tokens = self.embed(returns, states, actions, timesteps)
         batch, length, width = tokens.shape
-        encoded = self.encoder_norm(run_blocks(self.encoder, tokens[:, visible]))
+        # ``visible`` is sorted, so the encoder's causal order is the tokens' own order.
+        encoded = self.encoder_norm(run_blocks(self.encoder, tokens[:, visible], self._causal))
         full = self.mask_token.to(encoded.dtype).expand(batch, length, width).clone()
         full[:, visible] = encoded
         return full + self.decoder_embedding[:length]
