@@ -154,6 +154,49 @@ def test_bad_attention_is_refused() -> None:
         ModelConfig(attention="sideways")  # type: ignore[arg-type]
 
 
+def test_the_average_token_is_what_the_model_embeds_and_reconstructs() -> None:
+    """``model.return_token = "average"``: the masked model (and DT) given return-to-go
+    R at timestep t computes what the return-to-go model computes given
+    ``R · H / (H − t)``, and MTM's loss reconstructs that token, not R."""
+    from doctor_rl.baselines.dt import DecisionTransformer
+    from doctor_rl.config import TrainConfig
+    from doctor_rl.data.normalization import token_factor
+    from doctor_rl.doctor import joint_loss
+
+    torch.manual_seed(0)
+    plain = ModelConfig(width=32, heads=2, dropout=0.0, value_width=32, max_timestep=20)
+    average = ModelConfig(**{**plain.__dict__, "return_token": "average"})
+    returns, states, actions, timesteps = _inputs()
+    fed = returns * token_factor(timesteps, 20)
+    visible = torch.from_numpy(inference_view(K, 3))
+    a = Doctor(OBS, ACT, K, average, "causal").eval()
+    b = Doctor(OBS, ACT, K, plain, "causal").eval()
+    b.load_state_dict(a.state_dict())
+    with torch.no_grad():
+        out_a = a.transformer(returns, states, actions, timesteps, visible)
+        out_b = b.transformer(fed, states, actions, timesteps, visible)
+        torch.testing.assert_close(out_a["actions"], out_b["actions"])
+        assert not torch.allclose(
+            out_a["actions"], b.transformer(returns, states, actions, timesteps, visible)["actions"]
+        )
+        dt_a, dt_b = (
+            DecisionTransformer(OBS, ACT, K, average),
+            DecisionTransformer(OBS, ACT, K, plain),
+        )
+        dt_b.load_state_dict(dt_a.state_dict())
+        torch.testing.assert_close(
+            dt_a.eval()(returns, states, actions, timesteps),
+            dt_b.eval()(fed, states, actions, timesteps),
+        )
+    batch = {"returns_to_go": returns, "states": states, "actions": actions}
+    batch |= {"timesteps": timesteps, "mask": torch.ones(returns.shape)}
+    config = TrainConfig(task="hopper-medium", method="mtm")
+    with torch.no_grad():
+        loss = joint_loss(a, a, batch, visible, config, 0.7, td=False)["recon_return"]
+        mse = (out_a["returns"] - fed).square().mean()
+    torch.testing.assert_close(loss, mse)
+
+
 def _values(
     doctor: Doctor,
     returns: torch.Tensor,

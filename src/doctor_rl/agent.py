@@ -19,6 +19,7 @@ from doctor_rl.double_check import (
 )
 from doctor_rl.history import ReturnConditionedHistory
 from doctor_rl.methods import get_method
+from doctor_rl.records import RecordError
 from doctor_rl.run_folder import check_run_task, read_dataset_record
 from doctor_rl.tasks import Task, get_task
 from doctor_rl.train import build_model
@@ -61,6 +62,13 @@ class Agent:
         dataset_record = read_dataset_record(run_dir)
         check_run_task(run_dir, config.task, config.dataset, dataset_record)
         normalization = Normalization.load(run_dir / "normalization.json", task.obs_dim)
+        if normalization.return_token_horizon != config.model.token_horizon:
+            raise RecordError(
+                f"{run_dir / 'normalization.json'}: return_token_horizon is "
+                f"{normalization.return_token_horizon!r}, but config.json's model "
+                f"(return_token {config.model.return_token!r}) feeds "
+                f"{config.model.token_horizon!r}; the two files are not from one run"
+            )
         model, _, _ = build_model(config, task.obs_dim, task.act_dim, config.resolved_context())
         load_weights(checkpoint, model)
         model.to(chosen)

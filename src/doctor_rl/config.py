@@ -48,6 +48,11 @@ class ModelConfig:
     # "causal" (a diagnostic, issue 21) lets each token see only itself and the tokens
     # before it in the order R_0, s_0, a_0, R_1, …, as DT's does.
     attention: Literal["bidirectional", "causal"] = "bidirectional"
+    # The return token fed to the transformer (DT, MTM, Doctor alike): "return_to_go" is
+    # R_t itself (DT's); "average" is R_t · H / (H − t) with H = max_timestep, the average
+    # reward-to-go of MTM and the paper's released code, scaled so t = 0 gives R_0
+    # (data.normalization.token_factor; docs/method.md, "The return token").
+    return_token: Literal["return_to_go", "average"] = "return_to_go"
 
     def __post_init__(self) -> None:
         for name in (
@@ -67,10 +72,19 @@ class ModelConfig:
             )
         if not (math.isfinite(self.dropout) and 0.0 <= self.dropout < 1.0):
             raise ValueError(f"model.dropout must be in [0, 1), got {self.dropout!r}")
+        if self.return_token not in ("return_to_go", "average"):
+            raise ValueError(
+                f"model.return_token must be 'return_to_go' or 'average', got {self.return_token!r}"
+            )
         if self.attention not in ("bidirectional", "causal"):
             raise ValueError(
                 f"model.attention must be 'bidirectional' or 'causal', got {self.attention!r}"
             )
+
+    @property
+    def token_horizon(self) -> int | None:
+        """H of the average token (None: the return-to-go token)."""
+        return self.max_timestep if self.return_token == "average" else None
 
 
 @dataclass

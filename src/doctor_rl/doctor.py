@@ -14,7 +14,7 @@ from torch import Tensor, nn
 
 from doctor_rl.config import ModelConfig, TrainConfig, ValueDesign
 from doctor_rl.data.normalization import Normalization
-from doctor_rl.model import MaskedTrajectoryModel, inference_view
+from doctor_rl.model import MaskedTrajectoryModel, fed_return_tokens, inference_view
 from doctor_rl.value import ValueHead, td_loss
 
 
@@ -125,7 +125,11 @@ def joint_loss(
     counted = counted.view(context, 3)
     valid = mask.float()
     losses = {
-        "recon_return": _masked_mse(recon["returns"], returns, valid * counted[:, 0]),
+        "recon_return": _masked_mse(
+            recon["returns"],
+            fed_return_tokens(returns, timesteps, doctor.transformer.config),
+            valid * counted[:, 0],
+        ),
         "recon_state": _masked_mse(recon["states"], states, valid * counted[:, 1]),
         "recon_action": _masked_mse(recon["actions"], actions, valid * counted[:, 2]),
     }

@@ -199,12 +199,15 @@ def evaluate_targets(
 
 def return_token_record(normalization: Normalization, discount: float) -> dict[str, Any]:
     """How the return token was defined and bounded, for result files: ``R_t`` is the
-    γ-discounted return-to-go, updated ``R ← (R − r)/γ`` and kept in
-    ``[low, max(high, target)]`` (``bounded`` false: a run from before 0.2)."""
+    γ-discounted return-to-go, updated ``R ← (R − r)/γ``; the model is fed ``token``
+    (R itself, or the average token), kept in ``[low, max(high, target)]``
+    (``bounded`` false: a run from before 0.2)."""
     low, high = normalization.return_token_min, normalization.return_token_max
+    horizon = normalization.return_token_horizon
     return {
         "discount": discount,
         "update": "R <- (R - r) / discount",
+        "token": "R" if horizon is None else f"R * {horizon} / ({horizon} - t) (average)",
         "bounded": low is not None and high is not None,
         "low": low,
         "high": high,

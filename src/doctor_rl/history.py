@@ -8,14 +8,15 @@ from __future__ import annotations
 import numpy as np
 import torch
 
-from doctor_rl.data.normalization import Normalization
+from doctor_rl.data.normalization import Normalization, token_factor
 
 
 def return_token_bounds(
     normalization: Normalization, target_returns: np.ndarray
 ) -> tuple[np.ndarray, np.ndarray] | None:
     """Per environment, the range the return token is kept in (return units):
-    ``[min, max(max, R_0)]`` of the training data's return-to-go, so a beyond-support
+    ``[min, max(max, R_0)]`` of the training data's tokens (the return-to-go, or the
+    average token, which at t = 0 is ``R_0`` too), so a beyond-support
     target stays as asked; None for a run that did not record the range (before 0.2)."""
     low, high = normalization.return_token_min, normalization.return_token_max
     if low is None or high is None:
@@ -109,7 +110,11 @@ class ReturnConditionedHistory:
         """The rewards of the step just taken: advance the target returns."""
         updated = (self.current_targets - np.asarray(rewards, dtype=np.float64)) / self.discount
         if self.token_bounds is not None:
-            updated = np.clip(updated, *self.token_bounds)
+            # The bound is on the token as the model is fed it, at the timestep the
+            # window will give this target (the return-to-go itself, or the average token).
+            fed_at = np.array(min(self.t + 1, self.norm.max_timestep))
+            factor = token_factor(fed_at, self.norm.return_token_horizon)
+            updated = np.clip(updated * factor, *self.token_bounds) / factor
         self.targets.append(updated)
         self.t += 1
         keep = self.context  # only the last K steps are ever looked at

@@ -27,6 +27,7 @@ import torch.nn.functional as F
 from torch import Tensor, nn
 
 from doctor_rl.config import ModelConfig
+from doctor_rl.data.normalization import token_factor
 
 RETURN, STATE, ACTION = 0, 1, 2
 NUM_MODALITIES = 3
@@ -51,6 +52,15 @@ def transformer_blocks(config: ModelConfig, layers: int) -> nn.TransformerEncode
         norm_first=True,
     )
     return nn.TransformerEncoder(layer, num_layers=layers, enable_nested_tensor=False)
+
+
+def fed_return_tokens(returns: Tensor, timesteps: Tensor, config: ModelConfig) -> Tensor:
+    """The return tokens a model embeds (and reconstructs) from the return-to-go
+    ``returns`` (B, K) at ``timesteps``: themselves, or the average token of
+    ``config.return_token = "average"`` (:func:`token_factor`, H = ``max_timestep``)."""
+    if config.token_horizon is None:
+        return returns
+    return returns * token_factor(timesteps, config.token_horizon)
 
 
 def run_blocks(blocks: nn.TransformerEncoder, x: Tensor, causal: bool = False) -> Tensor:
@@ -197,7 +207,8 @@ class MaskedTrajectoryModel(nn.Module):
     # ------------------------------------------------------------------ tokens
     def embed(self, returns: Tensor, states: Tensor, actions: Tensor, timesteps: Tensor) -> Tensor:
         """(B, K, ·) inputs → (B, 3K, width) tokens."""
-        parts = [self.embed_return(returns.unsqueeze(-1)), self.embed_state(states)]
+        tokens = fed_return_tokens(returns, timesteps, self.config)
+        parts = [self.embed_return(tokens.unsqueeze(-1)), self.embed_state(states)]
         parts.append(self.embed_action(actions))
         return self._embed_steps(parts, RETURN, timesteps)
 

@@ -148,7 +148,7 @@ class Trainer:
         self.context = config.resolved_context()
         self.expectile = config.resolved_expectile()
         self.normalization = normalization or Normalization.from_dataset(
-            dataset, config.discount, config.state_std_floor
+            dataset, config.discount, config.state_std_floor, config.model.token_horizon
         )
         torch.manual_seed(config.seed)
         self.sampler = WindowSampler(

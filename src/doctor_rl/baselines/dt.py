@@ -16,7 +16,13 @@ from torch import Tensor, nn
 from doctor_rl.config import ModelConfig
 from doctor_rl.data.normalization import Normalization
 from doctor_rl.history import ReturnConditionedHistory
-from doctor_rl.model import NUM_MODALITIES, STATE, run_blocks, transformer_blocks
+from doctor_rl.model import (
+    NUM_MODALITIES,
+    STATE,
+    fed_return_tokens,
+    run_blocks,
+    transformer_blocks,
+)
 
 
 class DecisionTransformer(nn.Module):
@@ -43,7 +49,8 @@ class DecisionTransformer(nn.Module):
         time = self.timestep_embedding(timesteps.clamp(0, self.config.max_timestep))
         tokens = torch.stack(
             [
-                self.embed_return(returns.unsqueeze(-1)) + time,
+                self.embed_return(fed_return_tokens(returns, timesteps, self.config)[..., None])
+                + time,
                 self.embed_state(states) + time,
                 self.embed_action(actions) + time,
             ],

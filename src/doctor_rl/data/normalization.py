@@ -7,7 +7,7 @@ from __future__ import annotations
 import math
 from dataclasses import asdict, dataclass
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Any, TypeVar
 
 import numpy as np
 
@@ -15,6 +15,20 @@ from doctor_rl.records import RecordError, from_record, read_json_object
 
 if TYPE_CHECKING:
     from torch import Tensor
+
+_Steps = TypeVar("_Steps", np.ndarray, "Tensor")
+
+
+def token_factor(timesteps: _Steps, horizon: int | None) -> _Steps | float:
+    """What the return-to-go ``R_t`` is multiplied by to give the return token fed at
+    timestep ``t``: 1 for DT's token (``horizon`` None), ``H / (H − t)`` for the average
+    token (``t`` clipped to ``[0, H − 1]``): the return still to come spread over the
+    ``H − t`` steps left of an H-step horizon, the average reward-to-go of MTM and of
+    the paper's released code, times H so that at t = 0 it is ``R_0`` itself. A policy
+    that keeps the pace of its target sees a constant token (docs/method.md)."""
+    if horizon is None:
+        return 1.0
+    return horizon / (horizon - timesteps.clip(0, horizon - 1))
 
 
 @dataclass(frozen=True)
@@ -30,17 +44,24 @@ class Normalization:
     # Longest episode of the data, minus one: later timesteps were never trained, so
     # inference clamps to it (an unseen timestep embedding would be noise).
     max_timestep: int = 1000
-    # The range of the return tokens the model was trained on (every step's return-to-go,
-    # return units). Inference keeps the token in [min, max(max, R_0)]; None: a run from
+    # The range of the return tokens the model was trained on (every step's token, return
+    # units). Inference keeps the token in [min, max(max, R_0)]; None: a run from
     # before 0.2, whose token is not bounded.
     return_token_min: float | None = None
     return_token_max: float | None = None
+    # None: the token is the return-to-go (DT's); H: the average token of horizon H
+    # (:func:`token_factor`; the model's ``return_token = "average"``, H = its max_timestep).
+    return_token_horizon: int | None = None
 
     @classmethod
-    def from_dataset(cls, dataset: Any, discount: float, std_floor: float) -> Normalization:
+    def from_dataset(
+        cls, dataset: Any, discount: float, std_floor: float, token_horizon: int | None = None
+    ) -> Normalization:
         returns = dataset.episode_returns(discount)
         scale = float(max(np.abs(returns).max(), 1e-6))
-        tokens = dataset.returns_to_go(discount)
+        lengths = dataset.episode_lengths
+        timesteps = np.arange(dataset.num_steps) - np.repeat(dataset.episode_starts[:-1], lengths)
+        tokens = dataset.returns_to_go(discount) * token_factor(timesteps, token_horizon)
         return cls(
             state_mean=[float(v) for v in dataset.observations.mean(axis=0)],
             state_std=[float(v) for v in np.maximum(dataset.observations.std(axis=0), std_floor)],
@@ -51,6 +72,7 @@ class Normalization:
             max_timestep=int(dataset.episode_lengths.max()) - 1,
             return_token_min=float(tokens.min()),
             return_token_max=float(tokens.max()),
+            return_token_horizon=token_horizon,
         )
 
     def __post_init__(self) -> None:
@@ -74,6 +96,16 @@ class Normalization:
             raise ValueError(
                 f"return_token_min ({low}) and return_token_max ({high}) must both be set, "
                 "with min ≤ max, or both be null"
+            )
+
+        if self.return_token_horizon is not None and (
+            isinstance(self.return_token_horizon, bool)
+            or not isinstance(self.return_token_horizon, int)
+            or self.return_token_horizon < 1
+        ):
+            raise ValueError(
+                "return_token_horizon must be a positive integer or null, "
+                f"got {self.return_token_horizon!r}"
             )
 
     @classmethod
