@@ -98,6 +98,18 @@ def test_every_command_is_guarded_and_every_int_option_has_a_minimum() -> None:
         ),
         (["train", "--mask-ratios", "0", "--out", "OUT"], "mask_ratios must be keep ratios"),
         (
+            ["benchmark", "--return-token", "pace", "--out", "OUT"],
+            "model.return_token must be 'return_to_go' or 'average', got 'pace'",
+        ),
+        (
+            ["train", "--return-token", "pace", "--out", "OUT"],
+            "model.return_token must be 'return_to_go' or 'average', got 'pace'",
+        ),
+        (
+            ["experiment", "alignment", "--return-token", "", "--out", "OUT"],
+            "model.return_token must be 'return_to_go' or 'average', got ''",
+        ),
+        (
             ["benchmark", "--recon-weights", "0,1", "--out", "OUT"],
             "recon_weights must be three finite non-negative weights",
         ),

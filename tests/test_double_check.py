@@ -266,6 +266,16 @@ def test_cli_train_and_eval(minari_root: Path, tmp_path: Path) -> None:
     assert config["mask_ratios"] == [1.0] and config["recon_weights"] == [0.0, 0.0, 1.0]
     resumed = runner.invoke(app, ["train", "--resume", "--out", str(masked), *options, "--quiet"])
     assert resumed.exit_code == 0, resumed.output  # the run's own values are no contradiction
+    averaged = tmp_path / "averaged"
+    args[-2] = str(averaged)
+    assert runner.invoke(app, [*args, "--return-token", "average"]).exit_code == 0
+    assert json.loads((averaged / "config.json").read_text())["model"]["return_token"] == "average"
+    norm = json.loads((averaged / "normalization.json").read_text())
+    assert norm["return_token_horizon"] == 1000
+    other = ["train", "--resume", "--out", str(averaged), "--quiet", "--preset", "tiny"]
+    assert runner.invoke(app, other).exit_code == 0  # the preset's sizes, the run's token
+    refused = runner.invoke(app, [*other, "--return-token", "return_to_go"])
+    assert refused.exit_code == 2 and "--return-token return_to_go" in refused.output
     out = tmp_path / "eval.json"
     evaluated = runner.invoke(
         app,

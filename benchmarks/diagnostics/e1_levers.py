@@ -43,7 +43,7 @@ def main() -> None:
     run = args.runs / f"{args.task}__{args.method}__s{args.seed}__{label}".replace(" ", "")
     started = time.perf_counter()
     if not (run / "train_summary.json").exists():
-        Trainer(config, run, progress=False).train()
+        Trainer(config, run, progress=False).train(resume=True)  # resumes an interrupted run
     train_s = time.perf_counter() - started
     agent = load(run)
     target = agent.normalization.dataset_return_max

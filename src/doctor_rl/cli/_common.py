@@ -171,6 +171,21 @@ ReconWeightsOpt = Annotated[
 ]
 
 
+ReturnTokenOpt = Annotated[
+    str | None,
+    typer.Option(
+        help="The return token of every method: return_to_go (DT's R_t; the default) or "
+        "average (MTM's and the paper's released code's average reward-to-go, "
+        "R_t · H / (H − t)). docs/method.md."
+    ),
+]
+
+
+def token_overrides(return_token: str | None) -> dict[str, Any]:
+    """The ``model`` override ``--return-token`` sets (the config checks the value)."""
+    return {} if return_token is None else {"model": {"return_token": return_token}}
+
+
 def masking_overrides(mask_ratios: str | None, recon_weights: str | None) -> dict[str, Any]:
     """The config fields ``--mask-ratios`` and ``--recon-weights`` set (tuples of
     floats); the config checks their values where it is built."""

@@ -12,12 +12,14 @@ from doctor_rl.cli._common import (
     EVAL_MODES,
     MaskRatiosOpt,
     ReconWeightsOpt,
+    ReturnTokenOpt,
     ThreadsOpt,
     _clean_errors,
     _floats,
     app,
     experiment_app,
     masking_overrides,
+    token_overrides,
 )
 
 
@@ -100,6 +102,7 @@ def experiment_alignment(
     threads: Annotated[int | None, typer.Option(help="torch threads for training.")] = None,
     mask_ratios: MaskRatiosOpt = None,
     recon_weights: ReconWeightsOpt = None,
+    return_token: ReturnTokenOpt = None,
     quiet: Annotated[bool, typer.Option("--quiet")] = False,
 ) -> None:
     """E2 (and E3 with --remove-top, E4 with --num-candidates): achieved vs target return."""
@@ -122,6 +125,7 @@ def experiment_alignment(
     }
     overrides: dict[str, Any] = {k: v for k, v in given.items() if v is not None}
     overrides.update(masking_overrides(mask_ratios, recon_weights))
+    overrides.update(token_overrides(return_token))
     # The configs and the double check check their own fields (names, allowed values)
     # before anything is trained.
     for method in method_list:

@@ -11,11 +11,13 @@ import typer
 from doctor_rl.cli._common import (
     MaskRatiosOpt,
     ReconWeightsOpt,
+    ReturnTokenOpt,
     ThreadsOpt,
     _clean_errors,
     app,
     baselines_app,
     masking_overrides,
+    token_overrides,
 )
 
 
@@ -40,6 +42,7 @@ def benchmark_command(
     device: Annotated[str | None, typer.Option(help="torch device of the cells.")] = None,
     mask_ratios: MaskRatiosOpt = None,
     recon_weights: ReconWeightsOpt = None,
+    return_token: ReturnTokenOpt = None,
     quiet: Annotated[bool, typer.Option("--quiet")] = False,
     dry_run: Annotated[
         bool, typer.Option("--dry-run", help="List the cells and where each stands; run none.")
@@ -50,6 +53,7 @@ def benchmark_command(
     from doctor_rl.experiments.benchmark import cell_state, format_table, plan_cells, run_benchmark
 
     overrides: dict[str, Any] = masking_overrides(mask_ratios, recon_weights)
+    overrides.update(token_overrides(return_token))
     for key, value in (("steps", steps), ("threads", threads), ("device", device)):
         if value is not None:
             overrides[key] = value

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 from pathlib import Path
 from typing import TYPE_CHECKING, Annotated, Any
 
@@ -11,9 +12,11 @@ from doctor_rl.cli._common import (
     EVAL_MODES,
     MaskRatiosOpt,
     ReconWeightsOpt,
+    ReturnTokenOpt,
     _clean_errors,
     app,
     masking_overrides,
+    token_overrides,
 )
 
 if TYPE_CHECKING:
@@ -26,6 +29,8 @@ def _setting(config: TrainConfig, name: str) -> Any:
     """A field of ``config`` by its option name (runtime settings live in ``runtime``)."""
     from doctor_rl.config import RUNTIME_FIELDS
 
+    if name == "return_token":
+        return config.model.return_token
     return getattr(config.runtime if name in RUNTIME_FIELDS else config, name)
 
 
@@ -58,6 +63,7 @@ def train(
     ] = None,
     mask_ratios: MaskRatiosOpt = None,
     recon_weights: ReconWeightsOpt = None,
+    return_token: ReturnTokenOpt = None,
     resume: Annotated[bool, typer.Option("--resume", help="Continue the run in --out.")] = False,
     quiet: Annotated[bool, typer.Option("--quiet", help="No progress bar.")] = False,
 ) -> None:
@@ -81,6 +87,7 @@ def train(
         "mask_ratios": None,
         "recon_weights": None,
         **masking_overrides(mask_ratios, recon_weights),
+        "return_token": return_token,
     }
     if resume and (run_dir / "config.json").is_file():
         # The run's config is the one used; an option given that says otherwise is refused
@@ -93,6 +100,12 @@ def train(
         ]
         if preset_name is not None:
             sizes = preset(preset_name, task=config.task, method=config.method)
+            # the model's token and attention are choices of the run, not sizes of a preset
+            sizes.model = dataclasses.replace(
+                sizes.model,
+                return_token=config.model.return_token,
+                attention=config.model.attention,
+            )
             if any(_setting(sizes, k) != _setting(config, k) for k in _PRESET_SIZE_FIELDS):
                 contradicted.append(f"--preset {preset_name} (the run's sizes are not its)")
         if contradicted:
@@ -117,6 +130,7 @@ def train(
         ):
             if chosen[key] is not None:
                 overrides[key] = chosen[key]
+        overrides.update(token_overrides(return_token))
         for key, value in (("steps", steps), ("threads", threads)):
             if value is not None:
                 overrides[key] = value
