@@ -52,7 +52,11 @@ def test_tiny_run_trains_resumes_and_evaluates_on_cuda(
     assert np.isfinite(result.returns).all() and len(result.returns) == 2
 
 
-def test_a_device_this_machine_lacks_is_refused_in_one_line(tmp_path: Path) -> None:
+def test_a_device_this_machine_lacks_is_refused_in_one_line(
+    tmp_path: Path, minari_root: Path
+) -> None:
+    """Refused before any data is looked for: with an empty Minari folder the error is
+    still the device's, not the missing dataset's (a clean CI machine has no data)."""
     with pytest.raises(ValueError, match="not a torch device"):
         torch_device("gpu")
     runner = CliRunner()
@@ -60,7 +64,8 @@ def test_a_device_this_machine_lacks_is_refused_in_one_line(tmp_path: Path) -> N
     run = tmp_path / "run"
     trained = runner.invoke(app, ["train", "--preset", "tiny", "--out", str(run), "--quiet", *bad])
     assert trained.exit_code == 2, trained.output
-    assert "device" in trained.output and "Traceback" not in trained.output
+    # The device's own message (the tmp path holds the word "device" too, so name the field)
+    assert "config.runtime.device" in trained.output and "Traceback" not in trained.output
     assert not run.exists()
     if not torch.cuda.is_available():
         with pytest.raises(ValueError, match="sees no CUDA GPU"):

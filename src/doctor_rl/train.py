@@ -140,6 +140,8 @@ class Trainer:
         self.progress = progress
         if config.runtime.threads is not None:
             torch.set_num_threads(config.runtime.threads)
+        # A device this machine lacks is refused before any data is looked for or built.
+        self.device = torch_device(config.runtime.device, "config.runtime.device")
         if dataset is None:
             from doctor_rl.data.loaders import load
 
@@ -155,7 +157,6 @@ class Trainer:
             dataset, self.context, seed=config.seed, return_discount=config.discount
         )
         self.mask_rng = np.random.default_rng([config.seed, 1])
-        self.device = torch_device(config.runtime.device, "config.runtime.device")
         self.method = get_method(config.method)
         self.model, self.target, self.optimizers = build_model(
             config, dataset.obs_dim, dataset.act_dim, self.context
