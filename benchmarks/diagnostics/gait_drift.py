@@ -65,23 +65,25 @@ def binned(times: np.ndarray, values: np.ndarray, width: int) -> list[dict[str, 
 def data_profile(data: Any, index: int, width: int) -> dict[str, Any]:
     lengths, starts = data.episode_lengths, data.episode_starts[:-1]  # (ends appended)
     speed = data.observations[:, index]
-    times = np.concatenate([np.arange(n) for n in lengths])
-    left = np.concatenate([np.arange(n)[::-1] for n in lengths])  # steps to the episode's end
-    fell = np.repeat(data.terminations[starts + lengths - 1].astype(bool), lengths)
-    best = int(np.argmax(data.episode_returns()))
+    times = data.timesteps
+    left = np.repeat(lengths, lengths) - 1 - times  # steps to the episode's end
+    ended_in_fall = data.terminations[starts + lengths - 1].astype(bool)
+    fell = np.repeat(ended_in_fall, lengths)
+    returns = data.episode_returns()
+    best = int(np.argmax(returns))
     own = slice(int(starts[best]), int(starts[best] + lengths[best]))
     return {
         "all_episodes": binned(times, speed, width),
         "best_episode": {
             "index": best,
-            "return": float(data.episode_returns()[best]),
+            "return": float(returns[best]),
             "length": int(lengths[best]),
             "bins": binned(np.arange(lengths[best]), speed[own], width),
         },
         "last_50_steps_mean": {
             "fell": float(speed[(left < 50) & fell].mean()) if fell.any() else None,
             "cut_off": float(speed[(left < 50) & ~fell].mean()) if (~fell).any() else None,
-            "episodes_that_fell": int(data.terminations[starts + lengths - 1].sum()),
+            "episodes_that_fell": int(ended_in_fall.sum()),
             "episodes": len(lengths),
         },
     }
@@ -138,7 +140,7 @@ def main() -> None:
         args.checkpoints[0],
         agent,
         started,
-        velocity_observation=velocity_index(agent.config.task),
+        velocity_observation=index,
         bin_steps=args.bin,
         data_profile=data,
         checkpoints=rows,

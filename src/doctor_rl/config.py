@@ -22,6 +22,8 @@ Method = Literal["doctor", "mtm", "dt"]
 ValueDesign = Literal["causal", "paper", "iql"]
 ValueEnd = Literal["episode", "termination"]
 ReconLoss = Literal["all", "masked"]
+Attention = Literal["bidirectional", "causal"]
+ReturnToken = Literal["return_to_go", "average"]
 
 # Fields older versions wrote to config.json, with why they went (a clear refusal on load).
 RETIRED_FIELDS = {
@@ -47,12 +49,12 @@ class ModelConfig:
     # Attention of the reconstruction pass. "bidirectional" is the paper's and MTM's model;
     # "causal" (a diagnostic, issue 21) lets each token see only itself and the tokens
     # before it in the order R_0, s_0, a_0, R_1, …, as DT's does.
-    attention: Literal["bidirectional", "causal"] = "bidirectional"
+    attention: Attention = "bidirectional"
     # The return token fed to the transformer (DT, MTM, Doctor alike): "return_to_go" is
     # R_t itself (DT's); "average" is R_t · H / (H − t) with H = max_timestep, the average
     # reward-to-go of MTM and the paper's released code, scaled so t = 0 gives R_0
     # (data.normalization.token_factor; docs/method.md, "The return token").
-    return_token: Literal["return_to_go", "average"] = "return_to_go"
+    return_token: ReturnToken = "return_to_go"
 
     def __post_init__(self) -> None:
         for name in (
@@ -72,14 +74,11 @@ class ModelConfig:
             )
         if not (math.isfinite(self.dropout) and 0.0 <= self.dropout < 1.0):
             raise ValueError(f"model.dropout must be in [0, 1), got {self.dropout!r}")
-        if self.return_token not in ("return_to_go", "average"):
-            raise ValueError(
-                f"model.return_token must be 'return_to_go' or 'average', got {self.return_token!r}"
-            )
-        if self.attention not in ("bidirectional", "causal"):
-            raise ValueError(
-                f"model.attention must be 'bidirectional' or 'causal', got {self.attention!r}"
-            )
+        for name, allowed in (("return_token", ReturnToken), ("attention", Attention)):
+            value = getattr(self, name)
+            if value not in get_args(allowed):
+                choices = " or ".join(repr(v) for v in get_args(allowed))
+                raise ValueError(f"model.{name} must be {choices}, got {value!r}")
 
     @property
     def token_horizon(self) -> int | None:

@@ -73,6 +73,11 @@ class ReturnConditionedHistory:
     def _record_action(self, actions: np.ndarray) -> None:
         self.actions.append(actions.astype(np.float32))
 
+    def _fed_timesteps(self, steps: np.ndarray | int) -> np.ndarray:
+        """The timestep the model is fed for step(s) ``steps``: clamped to the data's
+        longest episode (later ones were never trained)."""
+        return np.minimum(steps, self.norm.max_timestep)
+
     def window(
         self, device: torch.device | str = "cpu"
     ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor, int]:
@@ -89,7 +94,7 @@ class ReturnConditionedHistory:
             actions[:, :p] = np.stack(self.actions[-p:], axis=1)
         returns[:, : p + 1] = np.stack(self.targets[-(p + 1) :], axis=1) / self.norm.return_scale
         timesteps = np.zeros((e, k), dtype=np.int64)
-        timesteps[:, : p + 1] = np.minimum(np.arange(first, self.t + 1), self.norm.max_timestep)
+        timesteps[:, : p + 1] = self._fed_timesteps(np.arange(first, self.t + 1))
         valid = torch.zeros(e, k, 1)
         valid[:, : p + 1] = 1.0
         normed = self.norm.states(torch.from_numpy(states)) * valid
@@ -112,8 +117,7 @@ class ReturnConditionedHistory:
         if self.token_bounds is not None:
             # The bound is on the token as the model is fed it, at the timestep the
             # window will give this target (the return-to-go itself, or the average token).
-            fed_at = np.array(min(self.t + 1, self.norm.max_timestep))
-            factor = token_factor(fed_at, self.norm.return_token_horizon)
+            factor = token_factor(self._fed_timesteps(self.t + 1), self.norm.return_token_horizon)
             updated = np.clip(updated * factor, *self.token_bounds) / factor
         self.targets.append(updated)
         self.t += 1

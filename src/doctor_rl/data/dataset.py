@@ -161,6 +161,11 @@ class EpisodeDataset:
         return np.diff(self.episode_starts)
 
     @property
+    def timesteps(self) -> IntArray:
+        """The index of every step inside its episode (0 at each episode's start)."""
+        return np.arange(self.num_steps) - np.repeat(self.episode_starts[:-1], self.episode_lengths)
+
+    @property
     def episode_ids(self) -> IntArray:
         """The episode index of every step."""
         return np.repeat(np.arange(self.num_episodes, dtype=np.int64), self.episode_lengths)
@@ -205,7 +210,7 @@ class EpisodeDataset:
             episode_end_totals = np.repeat(running[self.episode_starts[1:] - 1], lengths)
             return (episode_end_totals - (running - rewards)).astype(np.float32)
         num_episodes, max_len = self.num_episodes, int(lengths.max())
-        position = np.arange(self.num_steps) - np.repeat(self.episode_starts[:-1], lengths)
+        position = self.timesteps
         grid = np.zeros((num_episodes, max_len + 1), dtype=np.float64)
         grid[self.episode_ids, position] = rewards
         for t in range(max_len - 1, -1, -1):

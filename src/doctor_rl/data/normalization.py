@@ -59,9 +59,9 @@ class Normalization:
     ) -> Normalization:
         returns = dataset.episode_returns(discount)
         scale = float(max(np.abs(returns).max(), 1e-6))
-        lengths = dataset.episode_lengths
-        timesteps = np.arange(dataset.num_steps) - np.repeat(dataset.episode_starts[:-1], lengths)
-        tokens = dataset.returns_to_go(discount) * token_factor(timesteps, token_horizon)
+        tokens = dataset.returns_to_go(discount)
+        if token_horizon is not None:
+            tokens = tokens * token_factor(dataset.timesteps, token_horizon)
         return cls(
             state_mean=[float(v) for v in dataset.observations.mean(axis=0)],
             state_std=[float(v) for v in np.maximum(dataset.observations.std(axis=0), std_floor)],

@@ -48,7 +48,7 @@ class WindowSampler:
         self._lengths = dataset.episode_lengths
         self._ends = dataset.episode_starts[1:]  # episode i holds steps [ends[i−1], ends[i])
         # Step index inside its episode: the absolute timestep token (DT-style).
-        self._timesteps = np.arange(dataset.num_steps) - np.repeat(self._starts, self._lengths)
+        self._timesteps = dataset.timesteps
         self.rng = rng if rng is not None else np.random.default_rng(seed)
 
     def sample(self, batch_size: int) -> Batch:
