@@ -94,6 +94,25 @@ def test_resume_gives_identical_weights(tiny_maze: EpisodeDataset, tmp_path: Pat
     assert [r.split(",")[:7] for r in rows_a] == [r.split(",")[:7] for r in rows_b]
 
 
+@pytest.mark.parametrize("method", ["doctor", "dt"])
+def test_a_fresh_trainer_replays_what_training_drew(
+    tiny_maze: EpisodeDataset, tmp_path: Path, method: str
+) -> None:
+    """``Trainer.draw`` is what a step learns from: ``n`` calls on a fresh trainer leave
+    both streams where ``n`` training steps left them (batch_stream.py relies on it)."""
+    trained = _trainer(tiny_maze, tmp_path / "trained", method=method)
+    trained.train(until=4)
+    fresh = _trainer(tiny_maze, tmp_path / "fresh", method=method)
+    draws = [fresh.draw() for _ in range(4)]
+    assert fresh.sampler.state_dict() == trained.sampler.state_dict()
+    assert fresh.mask_rng.bit_generator.state == trained.mask_rng.bit_generator.state
+    again = _trainer(tiny_maze, tmp_path / "again", method=method)
+    for windows, mask in draws:
+        windows_again, mask_again = again.draw()
+        assert np.array_equal(mask, mask_again)
+        assert all(np.array_equal(windows[k], windows_again[k]) for k in windows)
+
+
 def test_run_folder_contents(tiny_maze: EpisodeDataset, tmp_path: Path) -> None:
     run = tmp_path / "run"
     _trainer(tiny_maze, run).train()

@@ -27,7 +27,7 @@ from doctor_rl.checkpoint import (
 from doctor_rl.config import RESUME_MAY_CHANGE, TrainConfig
 from doctor_rl.data.dataset import EpisodeDataset
 from doctor_rl.data.normalization import Normalization
-from doctor_rl.data.sampler import WindowSampler
+from doctor_rl.data.sampler import Batch, WindowSampler
 from doctor_rl.devices import torch_device
 from doctor_rl.doctor import Doctor, value_calibration
 from doctor_rl.files import write_json
@@ -251,20 +251,26 @@ class Trainer:
         )
 
     # ------------------------------------------------------------------ one step
+    def draw(self) -> tuple[Batch, np.ndarray]:
+        """What the next training step learns from: its batch of windows and its mask (the
+        visible token indices), drawn from the run's own streams. A step calls this
+        first, so a fresh trainer that calls it ``n`` times replays what steps 1…n drew
+        (``benchmarks/diagnostics/batch_stream.py``)."""
+        windows = self.sampler.sample(self.config.batch_size)
+        mask = sample_training_mask(
+            self.mask_rng, self.context, self.config.mask_ratios, self.config.mask_mode_weights
+        )
+        return windows, mask
+
     def train_step(self, lr: float | None = None) -> dict[str, float]:
         """One gradient step; ``lr``: the transformer's rate (default: the schedule's)."""
         config = self.config
         lr = learning_rate(config, self.step) if lr is None else lr
         for group in self.optimizers["transformer"].param_groups:
             group["lr"] = lr
-        batch = batch_to_tensors(
-            self.sampler.sample(config.batch_size), self.normalization, self.device
-        )
-        visible = torch.from_numpy(
-            sample_training_mask(
-                self.mask_rng, self.context, config.mask_ratios, config.mask_mode_weights
-            )
-        ).to(self.device)
+        windows, mask = self.draw()
+        batch = batch_to_tensors(windows, self.normalization, self.device)
+        visible = torch.from_numpy(mask).to(self.device)
         self.model.train()
         with torch.autocast(self.device.type, dtype=torch.bfloat16, enabled=config.runtime.bf16):
             losses = self.method.loss(
