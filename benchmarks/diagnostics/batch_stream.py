@@ -143,7 +143,9 @@ def main() -> None:
             "command": command_line(),
             "pre_fall_steps": PRE_FALL_STEPS,
             "windows": windows,
-            "datasets": {r["task"]: r["dataset"]["content_hash"] for r in results},
+            "datasets": {
+                r["task"]: {"content_hash": r["dataset"]["content_hash"]} for r in results
+            },
             "seeds": sorted({r["seed"] for r in results}),
             "cells": results,
             "code_version": code_version(),
