@@ -252,15 +252,10 @@ class Trainer:
 
     # ------------------------------------------------------------------ one step
     def draw(self) -> tuple[Batch, np.ndarray]:
-        """What the next training step learns from: its batch of windows and its mask (the
-        visible token indices), drawn from the run's own streams. A step calls this
-        first, so a fresh trainer that calls it ``n`` times replays what steps 1…n drew
-        (``benchmarks/diagnostics/batch_stream.py``)."""
-        windows = self.sampler.sample(self.config.batch_size)
-        mask = sample_training_mask(
-            self.mask_rng, self.context, self.config.mask_ratios, self.config.mask_mode_weights
-        )
-        return windows, mask
+        """The next step's windows and visible tokens; a fresh trainer's n calls are steps 1…n."""
+        c = self.config
+        mask = sample_training_mask(self.mask_rng, self.context, c.mask_ratios, c.mask_mode_weights)
+        return self.sampler.sample(c.batch_size), mask
 
     def train_step(self, lr: float | None = None) -> dict[str, float]:
         """One gradient step; ``lr``: the transformer's rate (default: the schedule's)."""
