@@ -39,7 +39,7 @@ from benchmarks.paths import command_line
 from doctor_rl.config import TrainConfig
 from doctor_rl.data.loaders import load as load_dataset
 from doctor_rl.files import write_json
-from doctor_rl.model import inference_view, token_index
+from doctor_rl.model import STATE, inference_view, token_index
 from doctor_rl.provenance import code_version
 from doctor_rl.stats import spearman
 from doctor_rl.train import Trainer
@@ -52,7 +52,7 @@ def replay(trainer: Trainer, steps: int) -> dict[str, np.ndarray]:
     """The measures of the first ``steps`` batches ``trainer`` draws, one row per step."""
     data, context = trainer.dataset, trainer.context
     lengths = data.episode_lengths
-    acting = token_index(context - 1, 1)  # the state token at the last position
+    acting = token_index(context - 1, STATE)  # the state token at the last position
     view = inference_view(context, context - 1)
     rows = {name: np.zeros(steps) for name in MEASURES}
     for step in range(steps):
@@ -63,7 +63,7 @@ def replay(trainer: Trainer, steps: int) -> dict[str, np.ndarray]:
         left = lengths[windows["episode_index"]] - 1 - at_end
         rows["pre_fall"][step] = float(np.mean(left < PRE_FALL_STEPS))
         rows["window_step"][step] = float(np.mean(at_end))
-        rows["acting_state"][step] = float(acting in set(mask.tolist()))
+        rows["acting_state"][step] = float(acting in mask)
         rows["visible"][step] = float(mask.size)
         rows["inference_view"][step] = float(np.array_equal(mask, view))
     return rows
