@@ -42,6 +42,7 @@ EVAL_MODES = ("alignment", "max", "random", "offset")
 # are checked where the value is used (TrainConfig, DoubleCheckConfig).
 _AT_LEAST = {
     "seed": 0,
+    "first_seed": 0,
     "warmup": 0,
     "updates_per_episode": 0,
     **{

@@ -28,7 +28,10 @@ from doctor_rl.cli._common import (
 def experiment_alignment(
     task: Annotated[str, typer.Option(help="Task name.")] = "maze2d-umaze",
     methods: Annotated[str, typer.Option(help="Comma-separated: doctor,dt,mtm.")] = "doctor,dt,mtm",
-    seeds: Annotated[int, typer.Option(help="Seeds 0..S-1 per method.")] = 3,
+    seeds: Annotated[int, typer.Option(help="How many seeds per method.")] = 3,
+    first_seed: Annotated[
+        int, typer.Option(help="The first seed: runs seeds F..F+S-1 (merge with alignment-merge).")
+    ] = 0,
     preset_name: Annotated[str, typer.Option("--preset")] = "cpu",
     out: Annotated[
         str | None, typer.Option(help="Output folder; default runs/alignment-TASK.")
@@ -136,7 +139,7 @@ def experiment_alignment(
     summary = run_alignment(
         task,
         method_list,  # type: ignore[arg-type]
-        list(range(seeds)),
+        list(range(first_seed, first_seed + seeds)),
         Path(out or f"runs/alignment-{task}"),
         preset_name=preset_name,
         dataset_spec=dataset,
@@ -156,6 +159,22 @@ def experiment_alignment(
         command="doctor-rl " + " ".join(sys.argv[1:]),
         **overrides,
     )
+    typer.echo(format_report(summary))
+
+
+@experiment_app.command("alignment-merge")
+@_clean_errors
+def experiment_alignment_merge(
+    files: Annotated[
+        list[Path], typer.Argument(help="alignment.json files of runs over disjoint seeds.")
+    ],
+    out: Annotated[str, typer.Option(help="Output folder for the merged json, md and png.")],
+) -> None:
+    """Merge E2 runs made over disjoint seeds into one result over all of them."""
+    from doctor_rl.experiments.alignment import format_report
+    from doctor_rl.experiments.alignment_merge import merge_alignment
+
+    summary = merge_alignment(files, Path(out), command="doctor-rl " + " ".join(sys.argv[1:]))
     typer.echo(format_report(summary))
 
 

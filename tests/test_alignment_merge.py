@@ -1,0 +1,108 @@
+"""E2 over seeds run apart: ``alignment --first-seed`` and ``alignment-merge``."""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import pytest
+from typer.testing import CliRunner
+
+from doctor_rl.cli import app
+
+ALIGN = [
+    "experiment",
+    "alignment",
+    "--task",
+    "maze2d-umaze",
+    "--methods",
+    "doctor,dt",
+    "--preset",
+    "tiny",
+    "--targets",
+    "2,30",
+    "--episodes",
+    "2",
+    "--num-candidates",
+    "2",
+    "--quiet",
+]
+
+
+@pytest.fixture(scope="module")
+def runs(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
+    """One run over seeds 0 and 1, and the same seeds run apart (seed 1 by --first-seed)."""
+    root = tmp_path_factory.mktemp("e2")
+    with pytest.MonkeyPatch.context() as patch:
+        patch.setenv("MINARI_DATASETS_PATH", str(root / "minari"))
+        runner = CliRunner()
+        built = runner.invoke(app, ["data", "build", "maze2d-umaze", "--steps", "2000", "--quiet"])
+        assert built.exit_code == 0, built.output
+        for name, seeds in {"both": ["--seeds", "2"], "s0": ["--seeds", "1"]}.items():
+            result = runner.invoke(app, [*ALIGN, *seeds, "--out", str(root / name)])
+            assert result.exit_code == 0, result.output
+        result = runner.invoke(
+            app, [*ALIGN, "--seeds", "1", "--first-seed", "1", "--out", str(root / "s1")]
+        )
+        assert result.exit_code == 0, result.output
+    return {name: root / name / "alignment.json" for name in ("both", "s0", "s1")}
+
+
+def test_first_seed_runs_that_seed(runs: dict[str, Path]) -> None:
+    both, s1 = (json.loads(runs[name].read_text()) for name in ("both", "s1"))
+    assert s1["seeds"] == [1]
+    assert {r["seed"] for r in s1["records"]} == {1}
+    assert (runs["s1"].parent / "runs" / "doctor-top0-s1").is_dir()
+    assert s1["records"] == [r for r in both["records"] if r["seed"] == 1]
+
+
+def test_merging_seeds_run_apart_equals_one_run_over_them(
+    runs: dict[str, Path], tmp_path: Path
+) -> None:
+    out = tmp_path / "merged"
+    result = CliRunner().invoke(
+        app, ["experiment", "alignment-merge", str(runs["s1"]), str(runs["s0"]), "--out", str(out)]
+    )
+    assert result.exit_code == 0, result.output
+    merged, both = (json.loads(p.read_text()) for p in (out / "alignment.json", runs["both"]))
+    assert merged["seeds"] == [0, 1]
+    assert sorted(merged["records"], key=json.dumps) == sorted(both["records"], key=json.dumps)
+    by_key = {(g["method"], g["num_candidates"]): g for g in both["groups"]}
+    for group in merged["groups"]:
+        one = by_key[(group["method"], group["num_candidates"])]
+        assert group["achieved_mean"] == pytest.approx(one["achieved_mean"])
+        assert group["achieved_std"] == pytest.approx(one["achieved_std"])
+        assert group["metrics"] == pytest.approx(one["metrics"], nan_ok=True)
+        for field, value in one["value_check"].items():
+            assert group["value_check"][field] == pytest.approx(value)
+    assert [m["seeds"] for m in merged["merged_from"]] == [[1], [0]]
+    assert (out / "alignment.png").read_bytes()[:4] == b"\x89PNG"
+    assert "seeds [0, 1]" in (out / "alignment.md").read_text()
+
+
+@pytest.mark.parametrize(
+    ("edit", "message"),
+    [
+        (lambda s: s, "seed 0 is in both"),
+        (lambda s: {**s, "seeds": [5], "discount": 0.99}, "field 'discount' is 0.99"),
+        (lambda s: {**s, "seeds": [5], "episodes": 3}, "field 'episodes' is 3"),
+        (lambda s: {k: v for k, v in s.items() if k != "records"}, "field 'records' is missing"),
+    ],
+)
+def test_merge_refuses_runs_that_do_not_belong_together(
+    runs: dict[str, Path],
+    tmp_path: Path,
+    edit: Callable[[dict[str, Any]], dict[str, Any]],
+    message: str,
+) -> None:
+    other = tmp_path / "other.json"
+    other.write_text(json.dumps(edit(json.loads(runs["s0"].read_text()))))
+    out = tmp_path / "merged"
+    result = CliRunner().invoke(
+        app, ["experiment", "alignment-merge", str(runs["s0"]), str(other), "--out", str(out)]
+    )
+    assert result.exit_code == 2
+    assert result.output.startswith("error: ") and message in result.output, result.output
+    assert not out.exists()
