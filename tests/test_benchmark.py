@@ -424,3 +424,38 @@ def test_a_d3rlpy_server_slow_to_exit_is_killed_not_raised(
     policy = d3rlpy_adapter.D3rlpyPolicy(job, tmp_path / "weights.safetensors", norm)
     policy.close(timeout=0.5)
     assert policy.process.poll() is not None  # gone, and close() did not raise
+
+
+def test_report_sums_every_method_over_the_same_cells_when_seeds_differ(tmp_path: Path) -> None:
+    """A table in progress: DT lacks walker2d-medium and has one hopper seed of Doctor's
+    two. The plain sum leaves DT out; the matched sum compares hopper-medium seed 0 only."""
+    (tmp_path / "cells").mkdir()
+    rows = [
+        ("hopper-medium", "doctor", 0, 40.0),
+        ("hopper-medium", "doctor", 1, 80.0),
+        ("hopper-medium", "dt", 0, 60.0),
+        ("walker2d-medium", "doctor", 0, 7.0),
+        ("maze2d-umaze", "doctor", 0, 3.0),
+        ("maze2d-umaze", "dt", 0, 5.0),
+    ]
+    for i, (task, method, seed, score) in enumerate(rows):
+        point = {"normalized_mean": score, "step": 1}
+        cell = {
+            "cell": {"task": task, "method": method, "seed": seed},
+            "checkpoints": [point],
+            "last": point,
+            "best": {"normalized_mean": score + 1, "step": 1},
+            "train_wall_s": 1.0,
+            "eval_wall_s": 1.0,
+            "dataset": {"content_hash": "ab" * 32},
+            "code_version": "abc",
+            "machine": {},
+        }
+        (tmp_path / "cells" / f"{i}.json").write_text(json.dumps(cell))
+    text = format_table(report(tmp_path))
+    last, best = text.split("best checkpoint")
+    assert "| **Sum, locomotion** | 67.0 | – |" in last  # 60 (two seeds) + 7
+    assert "| **Matched sum, locomotion** | 40.0 | 60.0 |" in last
+    assert "| **Matched sum, locomotion** | 41.0 | 61.0 |" in best
+    assert "Matched sum, locomotion: hopper-medium (seeds 0)." in text
+    assert "Matched sum, maze2d" not in text  # both methods have the same cells there

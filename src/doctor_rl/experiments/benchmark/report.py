@@ -83,6 +83,11 @@ def report(out: Path) -> dict[str, Any]:
                 # Unrounded: the table rounds once, to what it shows (73.354 → 73.4, not
                 # 73.35 → "73.3").
                 entry[which] = {"mean": mean, "std": std}
+            # Per seed (JSON keys are strings), for sums over the same cells (_matched).
+            entry["by_seed"] = {
+                which: {str(c["cell"]["seed"]): c[which]["normalized_mean"] for c in mine}
+                for which in ("last", "best")
+            }
             walls = [w for w in map(_train_wall, mine) if w is not None]
             entry["curve"] = _curve(mine)
             entry["train_wall_s"] = round(float(np.mean(walls)), 1) if walls else None
@@ -118,6 +123,40 @@ def _curve(cells: Sequence[dict[str, Any]]) -> dict[str, list[float]]:
         "mean": [round(v, 2) for v in means],
         "std": [round(v, 2) for v in stds],
     }
+
+
+def _matched(
+    table: dict[str, dict[str, dict[str, Any]]], methods: Sequence[str], tasks: Sequence[str]
+) -> tuple[str, dict[str, dict[str, float]]] | None:
+    """The family's sum over the same cells for every method: the tasks every method has,
+    each averaged over the seeds every method has there. None when the plain sum already
+    covers the same seeds of every task for every method, or when no cell is shared."""
+    shared: dict[str, list[str]] = {}
+    for task in tasks:
+        entries = [table[task].get(m) for m in methods]
+        if any(e is None for e in entries):
+            continue
+        seeds = set.intersection(*(set(e["by_seed"]["last"]) for e in entries if e))
+        if seeds:
+            shared[task] = sorted(seeds, key=int)
+    full = all(
+        table[t].get(m) is not None and sorted(table[t][m]["by_seed"]["last"], key=int) == seeds
+        for t, seeds in shared.items()
+        for m in methods
+    )
+    if not shared or (full and len(shared) == len(tasks)):
+        return None
+    values = {
+        m: {
+            which: float(
+                sum(np.mean([table[t][m]["by_seed"][which][s] for s in shared[t]]) for t in shared)
+            )
+            for which in ("last", "best")
+        }
+        for m in methods
+    }
+    where = "; ".join(f"{t} (seeds {', '.join(seeds)})" for t, seeds in shared.items())
+    return where, values
 
 
 def plot_curves(summary: dict[str, Any], path: Path) -> None:
@@ -175,6 +214,7 @@ def format_table(summary: dict[str, Any]) -> str:
     methods, tasks, table = summary["methods"], summary["tasks"], summary["table"]
     families = list(dict.fromkeys(_family(task) for task in tasks))
     lines: list[str] = []
+    notes: list[str] = []
     for which, title in (("last", "last checkpoint"), ("best", "best checkpoint")):
         lines += [
             f"Normalised score, {title} (mean ± std over seeds; 10 episodes per checkpoint):",
@@ -204,7 +244,24 @@ def format_table(summary: dict[str, Any]) -> str:
                 + " | ".join(f"{sums[m]:.1f}" if complete[m] else "–" for m in methods)
                 + " |"
             )
+            matched = _matched(table, methods, [t for t in tasks if _family(t) == family])
+            if matched is not None:
+                where, values = matched
+                label = "**Matched sum**" if len(families) == 1 else f"**Matched sum, {family}**"
+                lines.append(
+                    f"| {label} | " + " | ".join(f"{values[m][which]:.1f}" for m in methods) + " |"
+                )
+                notes.append(f"{label.strip('*')}: {where}.")
         lines.append("")
+    if notes:
+        lines += [
+            "Matched sum: where the seeds differ or a method lacks a task, the sum over "
+            "the tasks every method has, each task's mean over the seeds every method has "
+            "there, so that every method is summed over the same cells:",
+            "",
+            *[f"- {note}" for note in dict.fromkeys(notes)],
+            "",
+        ]
     lines += [
         "(n) = seeds. Wall time per cell, mean (train + evaluation of every checkpoint; "
         "where a later invocation reused a trained run, its training time is the run's "
