@@ -40,7 +40,7 @@ from doctor_rl.data.recorded import (
     recorded_build,
 )
 from doctor_rl.files import write_json
-from doctor_rl.provenance import code_version
+from doctor_rl.provenance import code_version, host_cpu
 
 CLI = (sys.executable, "-m", "doctor_rl.cli")
 
@@ -136,6 +136,7 @@ def main() -> None:
                 f"--tasks {args.tasks} --seed {args.seed} --minari <fresh folder>",
                 "machine": f"{platform.machine()}, {os.cpu_count()} cores, "
                 f"Python {platform.python_version()}",
+                "host_cpu": host_cpu(),
                 "code_version": code_version(),
                 "recorded_versions": dict(RECORDED_VERSIONS),
                 "rows": rows,

@@ -36,6 +36,35 @@ def package_versions(extra: tuple[str, ...] = ()) -> dict[str, str]:
     return {"doctor-rl": __version__, **versions_of((*_TRACKED_PACKAGES, *extra))}
 
 
+@functools.cache
+def host_cpu() -> str:
+    """This host's CPU in one line: vendor, model, family / model numbers and its widest
+    vector unit (``AuthenticAMD AMD EPYC (family 25, model 1), avx2, no avx512f``).
+
+    Float results of the same torch code can differ between CPUs (other SIMD kernels),
+    so a locally built dataset whose behaviour agent is a torch network reproduces byte
+    for byte only on the same kind of CPU; builds record it."""
+    import platform
+
+    try:
+        text = Path("/proc/cpuinfo").read_text()
+    except OSError:
+        return platform.processor() or platform.machine() or "unknown"
+    fields: dict[str, str] = {}
+    for line in text.splitlines():
+        if not line.strip():
+            break  # the first processor is enough
+        key, _, value = line.partition(":")
+        fields[key.strip()] = value.strip()
+    flags = set(fields.get("flags", "").split())
+    vector = ", ".join(
+        flag if flag in flags else f"no {flag}" for flag in ("avx2", "avx512f") if flags
+    )
+    name = " ".join(v for v in (fields.get("vendor_id"), fields.get("model name")) if v)
+    numbers = f"family {fields.get('cpu family', '?')}, model {fields.get('model', '?')}"
+    return f"{name or platform.machine()} ({numbers})" + (f", {vector}" if vector else "")
+
+
 def _git(*args: str) -> str:
     root = Path(__file__).resolve().parent
     done = subprocess.run(

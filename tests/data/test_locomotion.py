@@ -17,6 +17,7 @@ from doctor_rl.data.behaviour import BEHAVIOUR_RECIPES, BehaviourRecipe, Behavio
 from doctor_rl.data.build import behaviour_trainer, build_dataset
 from doctor_rl.data.loaders import load_minari
 from doctor_rl.data.locomotion import collect
+from doctor_rl.provenance import host_cpu
 
 # 4 chunks of one PPO rollout each (8 envs × 256 steps), 2 evaluation episodes.
 TINY_PPO = dataclasses.replace(
@@ -182,6 +183,7 @@ def test_builds_follow_d4rl_definitions(minari_root: Path) -> None:
         "reference_scores",
         "code_version",
         "package_versions",
+        "host_cpu",
         "build_seconds",
     ):
         assert key in meta, key
@@ -190,6 +192,7 @@ def test_builds_follow_d4rl_definitions(minari_root: Path) -> None:
     policy = meta["recipe"]["policy"]
     assert Path(policy["checkpoint"]).is_dir() and "eval_return_mean" in policy
     assert "stable-baselines3" in json.dumps(meta["package_versions"]).lower()
+    assert meta["host_cpu"] == host_cpu() and "family" in meta["host_cpu"]
     with pytest.raises(ValueError, match="--steps does not apply"):
         build_dataset("hopper-medium-replay", steps=100, overwrite=True, **budget)  # type: ignore[arg-type]
 

@@ -25,6 +25,7 @@ from doctor_rl.data.recorded import (
     packages_for,
     recorded_build,
 )
+from doctor_rl.provenance import host_cpu
 
 ROOT = Path(__file__).resolve().parents[2]
 
@@ -103,6 +104,14 @@ def test_after_a_build_the_verdict_names_the_package() -> None:
     assert other is not None and "mujoco 4.1.0 was used (recorded: 4.0.1)" in other
     puzzling = after_build("hopper-medium", 0, None, False, "ab" * 32, RECORDED_VERSIONS)
     assert puzzling is not None and "with the recorded package versions" in puzzling
+    # Same packages, other bytes: for a torch-trained locomotion build, most likely the
+    # host's CPU (2026-12-20: an AMD EPYC host rebuilt Hopper with other bytes); Maze2D
+    # has no torch in its recipe, so there it is the recipe.
+    assert f"on this host's CPU ({host_cpu()})" in puzzling and "recipe" not in puzzling
+    maze = recorded_build("maze2d-umaze", 0, None)
+    assert maze is not None
+    odd = after_build("maze2d-umaze", 0, None, False, "ab" * 32, RECORDED_VERSIONS)
+    assert odd is not None and "the recipe changed" in odd and "CPU" not in odd
 
 
 def test_data_build_prints_the_verdict(minari_root: Path, monkeypatch: pytest.MonkeyPatch) -> None:

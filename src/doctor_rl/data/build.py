@@ -11,7 +11,7 @@ from typing import Any
 from doctor_rl.data import minari_io
 from doctor_rl.data.behaviour import BEHAVIOUR_RECIPES, BehaviourTrainer, behaviour_dir
 from doctor_rl.data.dataset import EpisodeDataset
-from doctor_rl.provenance import code_version, package_versions
+from doctor_rl.provenance import code_version, host_cpu, package_versions
 from doctor_rl.tasks import LOCAL_LABEL, Task, get_task
 
 
@@ -91,6 +91,7 @@ def build_dataset(
         },
         "code_version": code_version(),
         "package_versions": package_versions(),
+        "host_cpu": host_cpu(),
         "build_seconds": round(build_seconds, 2),
     }
     path = minari_io.write_minari_dataset(

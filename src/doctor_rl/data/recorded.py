@@ -16,7 +16,8 @@ from __future__ import annotations
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 
-from doctor_rl.provenance import versions_of
+from doctor_rl.provenance import host_cpu, versions_of
+from doctor_rl.tasks import TASKS
 
 # The packages whose versions change a build's bytes (physics, environments, the
 # behaviour learner and its tensors, random streams). Minari and h5py store the arrays
@@ -241,11 +242,18 @@ def after_build(
     if content_hash == build.content_hash:
         return f"sha256 matches the recorded {task} ({build.source})"
     diff = differing(versions, build)
-    why = (
-        f"because {describe(diff, 'was used')}"
-        if diff
-        else "with the recorded package versions (please report this: the recipe changed)"
-    )
+    if diff:
+        why = f"because {describe(diff, 'was used')}"
+    elif build.task in TASKS and TASKS[build.task].family == "locomotion":
+        why = (
+            f"with the recorded package versions, on this host's CPU ({host_cpu()}). A "
+            "locomotion build trains a torch network, and torch's float results can differ "
+            "from one CPU to another: most likely this CPU is not the recording host's kind "
+            "(docs/datasets.md). Cells trained on the recorded data cannot be extended "
+            "with this data"
+        )
+    else:
+        why = "with the recorded package versions (please report this: the recipe changed)"
     return (
         f"warning: sha256 {content_hash[:12]}… differs from the recorded {task} "
         f"({build.content_hash[:12]}…, {build.source}) {why}"
