@@ -159,3 +159,8 @@ def test_benchmark_names_the_package_a_rebuilt_dataset_differs_in() -> None:
     assert _why_rebuilt_differs("hopper-medium", {"cd" * 32: ["x.json"]}, built_with) == ""
     same = {"doctor_rl": {"package_versions": dict(RECORDED_VERSIONS)}}
     assert _why_rebuilt_differs("hopper-medium", cells, same) == ""
+    cpu = "AuthenticAMD AMD EPYC (family 25, model 1), avx2, no avx512f"
+    host = {"doctor_rl": {"package_versions": dict(RECORDED_VERSIONS), "host_cpu": cpu}}
+    assert f"recorded versions on {cpu}, most likely another kind of CPU" in (
+        _why_rebuilt_differs("hopper-medium", cells, host)
+    )

@@ -88,6 +88,13 @@ def _why_rebuilt_differs(
                 f"; the cells' data is the recorded build, and this dataset was built with "
                 f"{describe(diff, '')}"
             )
+        cpu = metadata.get("doctor_rl", {}).get("host_cpu")
+        if cpu:  # same versions, other bytes: the host (docs/datasets.md)
+            return (
+                "; the cells' data is the recorded build, and this dataset was built with "
+                f"the recorded versions on {cpu}, most likely another kind of CPU than the "
+                "recording host's (docs/datasets.md)"
+            )
     return ""
 
 
