@@ -237,25 +237,30 @@ def test_report_sums_and_marks_local_data(tmp_path: Path) -> None:
     assert (tmp_path / "benchmark_curves.png").stat().st_size > 0
 
 
+def _write_cell(path: Path, task: str, method: str, seed: int, last: float, best: float) -> None:
+    """A finished cell's JSON with one checkpoint scoring ``last`` (``best`` its best)."""
+    point = {"normalized_mean": last, "step": 1}
+    cell = {
+        "cell": {"task": task, "method": method, "seed": seed},
+        "checkpoints": [point],
+        "last": point,
+        "best": {"normalized_mean": best, "step": 1},
+        "train_wall_s": 1.0,
+        "eval_wall_s": 1.0,
+        "dataset": {"content_hash": "ab" * 32},
+        "code_version": "abc",
+        "machine": {},
+    }
+    path.write_text(json.dumps(cell))
+
+
 def test_report_sums_each_family_apart_in_the_papers_order(tmp_path: Path) -> None:
     """As the paper's tables: Gym locomotion first, then Maze2D, each with its own Sum."""
     (tmp_path / "cells").mkdir()
     for i, (task, score) in enumerate(
         [("maze2d-umaze", 10.0), ("hopper-medium", 40.0), ("walker2d-medium", 2.0)]
     ):
-        point = {"normalized_mean": score, "step": 1}
-        cell = {
-            "cell": {"task": task, "method": "doctor", "seed": 0},
-            "checkpoints": [point],
-            "last": point,
-            "best": point,
-            "train_wall_s": 1.0,
-            "eval_wall_s": 1.0,
-            "dataset": {"content_hash": "ab" * 32},
-            "code_version": "abc",
-            "machine": {},
-        }
-        (tmp_path / "cells" / f"{i}.json").write_text(json.dumps(cell))
+        _write_cell(tmp_path / "cells" / f"{i}.json", task, "doctor", 0, score, score)
     summary = report(tmp_path)
     assert summary["tasks"] == ["hopper-medium", "walker2d-medium", "maze2d-umaze"]
     last = format_table(summary).split("best checkpoint")[0]
@@ -439,19 +444,7 @@ def test_report_sums_every_method_over_the_same_cells_when_seeds_differ(tmp_path
         ("maze2d-umaze", "dt", 0, 5.0),
     ]
     for i, (task, method, seed, score) in enumerate(rows):
-        point = {"normalized_mean": score, "step": 1}
-        cell = {
-            "cell": {"task": task, "method": method, "seed": seed},
-            "checkpoints": [point],
-            "last": point,
-            "best": {"normalized_mean": score + 1, "step": 1},
-            "train_wall_s": 1.0,
-            "eval_wall_s": 1.0,
-            "dataset": {"content_hash": "ab" * 32},
-            "code_version": "abc",
-            "machine": {},
-        }
-        (tmp_path / "cells" / f"{i}.json").write_text(json.dumps(cell))
+        _write_cell(tmp_path / "cells" / f"{i}.json", task, method, seed, score, score + 1)
     text = format_table(report(tmp_path))
     last, best = text.split("best checkpoint")
     assert "| **Sum, locomotion** | 67.0 | – |" in last  # 60 (two seeds) + 7
