@@ -136,11 +136,11 @@ def _matched(
         entries = [table[task].get(m) for m in methods]
         if any(e is None for e in entries):
             continue
-        seeds = set.intersection(*(set(e["by_seed"]["last"]) for e in entries if e))
-        if seeds:
-            shared[task] = sorted(seeds, key=int)
+        common = set.intersection(*(set(e["by_seed"]["last"]) for e in entries if e))
+        if common:
+            shared[task] = sorted(common, key=int)
     full = all(
-        table[t].get(m) is not None and sorted(table[t][m]["by_seed"]["last"], key=int) == seeds
+        sorted(table[t][m]["by_seed"]["last"], key=int) == seeds
         for t, seeds in shared.items()
         for m in methods
     )
@@ -157,6 +157,10 @@ def _matched(
     }
     where = "; ".join(f"{t} (seeds {', '.join(seeds)})" for t, seeds in shared.items())
     return where, values
+
+
+def _matched_label(family: str, families: Sequence[str]) -> str:
+    return "Matched sum" if len(families) == 1 else f"Matched sum, {family}"
 
 
 def plot_curves(summary: dict[str, Any], path: Path) -> None:
@@ -214,7 +218,11 @@ def format_table(summary: dict[str, Any]) -> str:
     methods, tasks, table = summary["methods"], summary["tasks"], summary["table"]
     families = list(dict.fromkeys(_family(task) for task in tasks))
     lines: list[str] = []
-    notes: list[str] = []
+    # Once per family, for both tables (it holds the last and the best sums).
+    matched = {
+        family: _matched(table, methods, [t for t in tasks if _family(t) == family])
+        for family in families
+    }
     for which, title in (("last", "last checkpoint"), ("best", "best checkpoint")):
         lines += [
             f"Normalised score, {title} (mean ± std over seeds; 10 episodes per checkpoint):",
@@ -244,22 +252,27 @@ def format_table(summary: dict[str, Any]) -> str:
                 + " | ".join(f"{sums[m]:.1f}" if complete[m] else "–" for m in methods)
                 + " |"
             )
-            matched = _matched(table, methods, [t for t in tasks if _family(t) == family])
-            if matched is not None:
-                where, values = matched
-                label = "**Matched sum**" if len(families) == 1 else f"**Matched sum, {family}**"
+            found = matched[family]
+            if found is not None:
+                values = found[1]
                 lines.append(
-                    f"| {label} | " + " | ".join(f"{values[m][which]:.1f}" for m in methods) + " |"
+                    f"| **{_matched_label(family, families)}** | "
+                    + " | ".join(f"{values[m][which]:.1f}" for m in methods)
+                    + " |"
                 )
-                notes.append(f"{label.strip('*')}: {where}.")
         lines.append("")
+    notes = [
+        f"- {_matched_label(family, families)}: {found[0]}."
+        for family, found in matched.items()
+        if found is not None
+    ]
     if notes:
         lines += [
             "Matched sum: where the seeds differ or a method lacks a task, the sum over "
             "the tasks every method has, each task's mean over the seeds every method has "
             "there, so that every method is summed over the same cells:",
             "",
-            *[f"- {note}" for note in dict.fromkeys(notes)],
+            *notes,
             "",
         ]
     lines += [
