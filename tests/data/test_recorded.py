@@ -164,3 +164,6 @@ def test_benchmark_names_the_package_a_rebuilt_dataset_differs_in() -> None:
     assert f"recorded versions on {cpu}, most likely another kind of CPU" in (
         _why_rebuilt_differs("hopper-medium", cells, host)
     )
+    maze = recorded_build("maze2d-umaze", 0, None)
+    assert maze is not None  # no torch in Maze2D's recipe: the host is not the reason there
+    assert _why_rebuilt_differs("maze2d-umaze", {maze.content_hash: ["m.json"]}, host) == ""

@@ -226,6 +226,13 @@ def before_build(task: str, seed: int, steps: int | None, reduced_budget: bool) 
     )
 
 
+def host_can_differ(task: str) -> bool:
+    """Whether a build of ``task`` can give other bytes than the recorded build under the
+    same package versions because the host's CPU differs: a locomotion recipe trains a
+    torch network. Maze2D's has none, so there other bytes mean the recipe changed."""
+    return task in TASKS and TASKS[task].family == "locomotion"
+
+
 def after_build(
     task: str,
     seed: int,
@@ -244,7 +251,7 @@ def after_build(
     diff = differing(versions, build)
     if diff:
         why = f"because {describe(diff, 'was used')}"
-    elif build.task in TASKS and TASKS[build.task].family == "locomotion":
+    elif host_can_differ(task):
         why = (
             f"with the recorded package versions, on this host's CPU ({host_cpu()}). A "
             "locomotion build trains a torch network, and torch's float results can differ "

@@ -75,7 +75,7 @@ def _why_rebuilt_differs(
 ) -> str:
     """When the cells' data is a recorded build: which package of this dataset's build
     differs from the recorded versions (", built with mujoco 4.1.0 (recorded: 4.0.1)")."""
-    from doctor_rl.data.recorded import describe, differing, recorded_for_hash
+    from doctor_rl.data.recorded import describe, differing, host_can_differ, recorded_for_hash
 
     built_with = metadata.get("doctor_rl", {}).get("package_versions")
     for content_hash in cell_hashes:
@@ -89,7 +89,7 @@ def _why_rebuilt_differs(
                 f"{describe(diff, '')}"
             )
         cpu = metadata.get("doctor_rl", {}).get("host_cpu")
-        if cpu:  # same versions, other bytes: the host (docs/datasets.md)
+        if cpu and host_can_differ(task):  # same versions, other bytes: the host
             return (
                 "; the cells' data is the recorded build, and this dataset was built with "
                 f"the recorded versions on {cpu}, most likely another kind of CPU than the "
