@@ -90,6 +90,10 @@ def test_every_command_is_guarded_and_every_int_option_has_a_minimum() -> None:
             "candidate_history must be one of the registered windows current",
         ),
         (["benchmark", "--seeds", "0", "--out", "OUT"], "--seeds must be at least 1, got 0"),
+        (
+            ["experiment", "alignment", "--first-seed", "-1", "--out", "OUT"],
+            "--first-seed must be at least 0, got -1",
+        ),
         (["benchmark", "--steps", "-3", "--out", "OUT"], "--steps must be at least 1, got -3"),
         (["train", "--task", "maze2d-umaze", "--out", ""], "--out must not be empty"),
         (
