@@ -38,14 +38,25 @@ def data_build(
         int | None,
         typer.Option(help="Locomotion: env steps between behaviour-agent checkpoints."),
     ] = None,
+    native: Annotated[
+        bool,
+        typer.Option(
+            "--native",
+            help="Build in this process with this CPU's fastest numeric code paths; the "
+            "bytes then hold only on this kind of CPU (default: the portable mode, "
+            "docs/datasets.md).",
+        ),
+    ] = False,
 ) -> None:
     """Build a D4RL-style dataset locally and write it to the Minari folder.
 
     Locomotion builds train the robot's behaviour agent with Stable-Baselines3 first
     (`pip install "doctor-rl\\[behaviour]"`), checkpointing as they go: re-running the same
-    command resumes."""
+    command resumes. By default the build runs in a child process with the CPU's numeric
+    code paths pinned, so the same seed gives the same bytes on any x86-64 host."""
     from doctor_rl.data import recorded
     from doctor_rl.data.build import build_dataset
+    from doctor_rl.data.portable import BuildMode
     from doctor_rl.tasks import get_task
 
     resolved = get_task(task)
@@ -59,6 +70,7 @@ def data_build(
     )
     typer.echo(f"building {resolved.local_dataset_id}: {size}, seed {seed}", err=True)
     reduced = policy_steps is not None or checkpoint_every is not None
+    mode: BuildMode = "native" if native else "portable"
     note = recorded.before_build(resolved.name, seed, steps, reduced)
     if note:
         typer.echo(note, err=True)
@@ -71,6 +83,7 @@ def data_build(
         policy_steps=policy_steps,
         checkpoint_every=checkpoint_every,
         log=lambda message: typer.echo(message, err=True),
+        mode=mode,
     )
     stats = result.metadata["return_stats"]
     typer.echo(

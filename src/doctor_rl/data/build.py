@@ -11,6 +11,13 @@ from typing import Any
 from doctor_rl.data import minari_io
 from doctor_rl.data.behaviour import BEHAVIOUR_RECIPES, BehaviourTrainer, behaviour_dir
 from doctor_rl.data.dataset import EpisodeDataset
+from doctor_rl.data.portable import (
+    BUILD_MODES,
+    BuildMode,
+    build_in_child,
+    current_mode,
+    in_portable_process,
+)
 from doctor_rl.provenance import code_version, host_cpu, package_versions
 from doctor_rl.tasks import LOCAL_LABEL, Task, get_task
 
@@ -41,6 +48,7 @@ def build_dataset(
     policy_steps: int | None = None,
     checkpoint_every: int | None = None,
     log: Callable[[str], None] | None = None,
+    mode: BuildMode = "portable",
 ) -> BuildResult:
     """Build the task's dataset by its recipe and write it to the user's Minari folder
     (as ``doctor-rl/<task>-v0`` unless ``dataset_id`` says otherwise).
@@ -48,7 +56,14 @@ def build_dataset(
     Locomotion builds train (or resume) the robot's behaviour agent first;
     ``policy_steps`` / ``checkpoint_every`` shrink its budget for quick runs (the
     behaviour folder then gets its own name, so a quick run never mixes with a full one).
+
+    ``mode="portable"`` (the default) builds in a child process with the CPU's numeric
+    code paths pinned (:mod:`doctor_rl.data.portable`: the same bytes on any x86-64
+    host); its progress and ``log`` lines go to stderr. ``"native"`` builds here, with
+    this CPU's fastest paths.
     """
+    if mode not in BUILD_MODES:
+        raise ValueError(f"mode must be one of {', '.join(BUILD_MODES)}, got {mode!r}")
     task = get_task(task_name)
     if not has_local_recipe(task):
         raise NotImplementedError(
@@ -61,6 +76,20 @@ def build_dataset(
             f"{dataset_id} already exists at {minari_io.dataset_path(dataset_id)}; "
             "pass --force to rebuild it"
         )
+    if mode == "portable" and not in_portable_process():
+        return _build_portable(
+            task_name,
+            dataset_id,
+            {
+                "steps": steps,
+                "seed": seed,
+                "overwrite": overwrite,
+                "progress": progress,
+                "policy_steps": policy_steps,
+                "checkpoint_every": checkpoint_every,
+            },
+        )
+    build_mode = current_mode()
     started = time.perf_counter()
     if task.family == "maze2d":
         from doctor_rl.data.maze2d import build_maze2d
@@ -92,6 +121,7 @@ def build_dataset(
         "code_version": code_version(),
         "package_versions": package_versions(),
         "host_cpu": host_cpu(),
+        "build_mode": build_mode,
         "build_seconds": round(build_seconds, 2),
     }
     path = minari_io.write_minari_dataset(
@@ -103,6 +133,22 @@ def build_dataset(
         overwrite=overwrite,
     )
     return BuildResult(dataset_id, path, dataset, metadata, build_seconds)
+
+
+def _build_portable(task_name: str, dataset_id: str, arguments: dict[str, Any]) -> BuildResult:
+    """:func:`build_dataset` in a pinned child process, read back from the Minari folder."""
+    from doctor_rl.data.loaders import load_minari
+
+    started = time.perf_counter()
+    build_in_child({"task_name": task_name, "dataset_id": dataset_id, **arguments})
+    dataset = load_minari(dataset_id)
+    return BuildResult(
+        dataset_id,
+        minari_io.dataset_path(dataset_id),
+        dataset,
+        dataset.metadata["doctor_rl"],
+        time.perf_counter() - started,
+    )
 
 
 def behaviour_trainer(
@@ -143,6 +189,8 @@ def _build_locomotion(
         trainer = behaviour_trainer(robot, seed, steps_of_run, checkpoint_every, progress)
     elif kind != "random":
         trainer = behaviour_trainer(robot, seed, policy_steps, checkpoint_every, progress)
+    if trainer is not None:
+        trainer.check_folder()  # a finished agent too: its mode must be this build's
     parts: dict[str, EpisodeDataset] = {}
     if kind == "medium-expert":
         assert trainer is not None

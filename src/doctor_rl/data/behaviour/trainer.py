@@ -76,19 +76,33 @@ class BehaviourTrainer:
         latest = self.latest_chunk()
         return latest is not None and latest + 1 >= self.recipe.num_chunks
 
-    def _check_recipe(self) -> None:
+    def check_folder(self) -> None:
+        """The folder's recipe, seed and build mode must be this run's: chunks trained
+        with numeric code paths pinned and chunks trained with the CPU's own would make
+        one agent of two (a folder from before the modes counts as native)."""
+        from doctor_rl.data.portable import current_mode, mode_name
+
         stored = self.folder / "recipe.json"
+        mode = mode_name(current_mode())
         wanted = {"recipe": self.recipe.to_json(), "seed": self.seed}
         if stored.is_file():
             found = json.loads(stored.read_text())
+            found_mode = mode_name({"mode": found.pop("build_mode", "native")})
             if found != wanted:
                 raise ValueError(
                     f"{self.folder} was trained with another recipe or seed "
                     f"({stored}); delete the folder or pick another seed"
                 )
+            if found_mode != mode:
+                other = "--native" if found_mode == "native" else "without --native"
+                raise ValueError(
+                    f"{stored}: {self.folder.name} was trained in the {found_mode} build mode "
+                    f"and this build runs in the {mode} mode; appending would mix the two in "
+                    f"one agent: build {other}, or delete the folder to train afresh"
+                )
         else:
             self.folder.mkdir(parents=True, exist_ok=True)
-            write_json(stored, wanted)
+            write_json(stored, {**wanted, "build_mode": mode})
 
     def _check_versions(self, fresh: bool) -> None:
         """Training more chunks with other physics or learner versions than the folder's
@@ -130,7 +144,7 @@ class BehaviourTrainer:
         from the latest checkpoint."""
         import torch
 
-        self._check_recipe()
+        self.check_folder()
         last = self.recipe.num_chunks - 1 if until_chunk is None else until_chunk
         latest = self.latest_chunk()
         start = 0 if latest is None else latest + 1
