@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import csv
 import itertools
 import json
 from pathlib import Path
@@ -196,6 +197,28 @@ def test_ema_target_runs_in_eval_mode(tiny_maze: EpisodeDataset, tmp_path: Path)
     torch.testing.assert_close(first, second, rtol=0, atol=0)
 
 
+def test_q_is_trained_at_the_position_the_double_check_reads(
+    tiny_maze: EpisodeDataset, tmp_path: Path
+) -> None:
+    """The double check reads q at the window's last position. In a training batch,
+    every window whose episode goes on after it gets a TD gradient there (before 0.4 only
+    windows that ended their episode did, with the bare reward as target)."""
+    trainer = _trainer(tiny_maze, tmp_path / "run", batch_size=64)
+    model = trainer.model
+    assert isinstance(model, Doctor) and trainer.target is not None
+    batch = batch_to_tensors(trainer.sampler.sample(64), trainer.normalization)
+    goes_on = batch["next_mask"] & ~batch["episode_ends"][:, -1]
+    assert goes_on.sum() >= 32
+    seen: list[torch.Tensor] = []
+    hook = model.value_head.q1.register_forward_hook(lambda m, args, out: seen.append(args[0]))
+    visible = torch.from_numpy(inference_view(trainer.context, 2))
+    losses = joint_loss(model, trainer.target, batch, visible, trainer.config, 0.7)
+    hook.remove()
+    (grad,) = torch.autograd.grad(losses["td"], seen[0])  # q's input, (B, K, width + act)
+    last = grad[:, -1].abs().sum(-1)
+    assert bool((last[goes_on] > 0).all())
+
+
 @pytest.mark.parametrize("recon_loss", ["all", "masked"])
 def test_reconstruction_counts_every_valid_token_by_default(
     tiny_maze: EpisodeDataset, tmp_path: Path, recon_loss: str
@@ -244,7 +267,13 @@ def test_recon_weights_scale_each_reconstruction_term(
         trainer.model.eval()
         with torch.no_grad():
             losses[weights] = trainer.method.loss(  # type: ignore[attr-defined]
-                trainer.model, trainer.target, batch, visible, trainer.config, 0.7
+                trainer.model,
+                trainer.target,
+                batch,
+                visible,
+                trainer.config,
+                0.7,
+                trainer.normalization,
             )
     assert preset("tiny").recon_weights == (1.0, 1.0, 1.0)
     parts = losses[(1.0, 1.0, 1.0)]
@@ -386,3 +415,59 @@ def test_a_finished_run_is_reused_only_for_its_own_config(
         ValueError, match=r"another config \(recon_weights: \(1.0, 1.0, 1.0\) there"
     ):
         train_or_reuse(other, tmp_path / "run", tiny_maze, False)
+
+
+def test_the_split_backward_gives_the_gradient_of_the_sum(
+    tiny_maze: EpisodeDataset, tmp_path: Path
+) -> None:
+    """Doctor's backward takes the TD and reconstruction gradients apart (to log the TD
+    share); summed, they are the gradient of ``loss`` itself."""
+    trainer = _trainer(tiny_maze, tmp_path / "run", batch_size=32)
+    model, method = trainer.model, trainer.method
+    batch = batch_to_tensors(trainer.sampler.sample(32), trainer.normalization)
+    visible = torch.from_numpy(inference_view(trainer.context, 2))
+    model.eval()  # no dropout: the two passes below see the same network
+
+    def loss() -> dict[str, torch.Tensor]:
+        return method.loss(  # type: ignore[no-any-return]
+            model, trainer.target, batch, visible, trainer.config, 0.7, trainer.normalization
+        )
+
+    model.zero_grad(set_to_none=True)
+    logged = method.backward(loss(), model)
+    split = [p.grad.clone() for p in model.parameters() if p.grad is not None]
+    model.zero_grad(set_to_none=True)
+    loss()["loss"].backward()
+    whole = [p.grad for p in model.parameters() if p.grad is not None]
+    assert len(split) == len(whole) > 0
+    for a, b in zip(split, whole, strict=True):
+        torch.testing.assert_close(a, b, rtol=1e-5, atol=1e-7)
+    assert 0.0 < logged["td_share_grad"] < 1.0
+
+
+def test_the_td_term_shapes_the_transformer_in_reward_units(
+    tiny_maze: EpisodeDataset, tmp_path: Path
+) -> None:
+    """METHOD.md §4 item 4. In return-scale units (0.3) the TD term is a vanishing part of
+    the loss and of the transformer's gradient; in the default reward units it is a real
+    part of both. Both shares are logged in metrics.csv."""
+    shares = {}
+    for unit in ("none", "reward"):
+        trainer = _trainer(
+            tiny_maze, tmp_path / unit, td_normalization=unit, td_weight=1.0, steps=20
+        )
+        trainer.train()
+        with (tmp_path / unit / "metrics.csv").open() as f:
+            rows = list(csv.DictReader(f))
+        assert len(rows) == 20
+        shares[unit] = {
+            key: float(np.mean([float(row[key]) for row in rows]))
+            for key in ("td_share_loss", "td_share_grad")
+        }
+    assert preset("tiny").td_normalization == "reward"
+    assert shares["none"]["td_share_loss"] < 0.01 and shares["none"]["td_share_grad"] < 0.05
+    assert shares["reward"]["td_share_loss"] > 0.1 and shares["reward"]["td_share_grad"] > 0.1
+    with pytest.raises(ValueError, match="td_normalization must be one of none, reward"):
+        preset("tiny", td_normalization="returns")
+    with pytest.raises(ValueError, match="td_weight must be finite"):
+        preset("tiny", td_weight=float("nan"))

@@ -1,5 +1,6 @@
 from __future__ import annotations
 
+import pytest
 import torch
 
 from doctor_rl.value import ValueHead, expectile_loss, nstep_targets, td_loss, td_pairs
@@ -39,15 +40,88 @@ def test_episode_ends_anchor_q_and_the_floor_lifts_targets() -> None:
     mask = torch.ones(1, 3, dtype=torch.bool)
     no_end = torch.zeros(1, 3, dtype=torch.bool)
     end = torch.tensor([[False, False, True]])
-    common = (head, target, latents, latents, actions, rewards, mask)
+    common = (head, target, latents, actions, rewards, mask)
+    nothing_after = _after(latents, actions, False)
     # q ≡ 0, so the loss is ν · Σ target² / count over the steps that have a target.
-    plain = td_loss(*common, no_end, discount=1.0, expectile=0.5)
+    plain = td_loss(*common, no_end, discount=1.0, expectile=0.5, **nothing_after)
     torch.testing.assert_close(plain["td"], torch.tensor(0.5 * (6.0**2 + 6.0**2) / 2))
-    anchored = td_loss(*common, end, discount=1.0, expectile=0.5)
+    anchored = td_loss(*common, end, discount=1.0, expectile=0.5, **nothing_after)
     torch.testing.assert_close(anchored["td"], torch.tensor(0.5 * (36 + 36 + 4) / 3))
     floor = torch.tensor([[10.0, 0.0, 3.0]])
-    lifted = td_loss(*common, end, discount=1.0, expectile=0.5, floor=floor)
+    lifted = td_loss(*common, end, discount=1.0, expectile=0.5, floor=floor, **nothing_after)
     torch.testing.assert_close(lifted["td"], torch.tensor(0.5 * (100 + 36 + 9) / 3))
+
+
+def _after(latents: torch.Tensor, actions: torch.Tensor, exists: bool) -> dict[str, torch.Tensor]:
+    """The shifted window's arguments of ``td_loss``: the same latents and actions, with
+    (``exists``) or without a step after the window."""
+    return {
+        "next_target_latents": latents,
+        "next_actions": actions,
+        "next_mask": torch.full((latents.shape[0],), exists),
+    }
+
+
+def test_a_window_that_ends_before_its_episode_trains_q_at_its_last_position() -> None:
+    """The double check reads q at the window's last position: with the step after the
+    window in the data, that position gets the bootstrap ``r + γ q̄(next)`` like the
+    others (before 0.4 it had no target unless it ended the episode)."""
+    head, target = _constant_head(0.0), _constant_head(5.0)
+    latents = torch.zeros(1, 3, 4, requires_grad=True)
+    actions = torch.zeros(1, 3, 2)
+    rewards = torch.tensor([[1.0, 1.0, 2.0]])
+    mask = torch.ones(1, 3, dtype=torch.bool)
+    no_end = torch.zeros(1, 3, dtype=torch.bool)
+    common = (head, target, latents, actions, rewards, mask, no_end)
+    goes_on = td_loss(*common, discount=1.0, expectile=0.5, **_after(latents, actions, True))
+    torch.testing.assert_close(goes_on["td"], torch.tensor(0.5 * (36 + 36 + 49) / 3))
+    # the gradient reaches q's input at the last position
+    head.q1.net[0].weight.data.normal_()
+    head.q1.net[2].weight.data.fill_(1.0)
+    head.q1.net[0].bias.data.fill_(1.0)
+    (grad,) = torch.autograd.grad(
+        td_loss(*common, discount=1.0, expectile=0.5, **_after(latents, actions, True))["td"],
+        latents,
+    )
+    assert grad[0, -1].abs().sum() > 0
+    (grad,) = torch.autograd.grad(
+        td_loss(*common, discount=1.0, expectile=0.5, **_after(latents, actions, False))["td"],
+        latents,
+        allow_unused=True,
+    )
+    assert grad is None or grad[0, -1].abs().sum() == 0
+
+
+def test_the_bootstrap_of_position_j_is_the_shifted_windows_position_j() -> None:
+    """Target ``r_j + γ q̄(z'_j, a_{j+1})`` with ``z'`` the target's latents over the window
+    shifted by one step and ``a_{j+1}`` its actions; q̄ here reads the action's first
+    coordinate, so each position's bootstrap is told apart."""
+    head, target = _constant_head(0.0), _constant_head(0.0)
+    with torch.no_grad():
+        target.q1.net[0].weight[0, 4] = 1.0  # hidden 0 = relu(a[0])
+        target.q1.net[2].weight[0, 0] = 1.0
+    latents = torch.zeros(1, 3, 4)
+    actions = torch.zeros(1, 3, 2)
+    next_actions = torch.tensor([[[2.0, 0.0], [3.0, 0.0], [4.0, 0.0]]])
+    rewards = torch.tensor([[1.0, 1.0, 1.0]])
+    mask = torch.ones(1, 3, dtype=torch.bool)
+    no_end = torch.zeros(1, 3, dtype=torch.bool)
+    loss = td_loss(
+        head,
+        target,
+        latents,
+        actions,
+        rewards,
+        mask,
+        no_end,
+        discount=0.5,
+        expectile=0.5,
+        next_target_latents=latents,
+        next_actions=next_actions,
+        next_mask=torch.tensor([True]),
+    )
+    targets = torch.tensor([1 + 0.5 * 2, 1 + 0.5 * 3, 1 + 0.5 * 4])
+    torch.testing.assert_close(loss["td"], 0.5 * targets.square().mean())
 
 
 def test_nstep_targets_by_hand() -> None:
@@ -79,11 +153,12 @@ def test_td_loss_with_one_step_matches_eq5_and_more_steps_carry_rewards_further(
     rewards = torch.tensor([[1.0, 1.0, 1.0, 1.0]])
     mask = torch.ones(1, 4, dtype=torch.bool)
     no_end = torch.zeros(1, 4, dtype=torch.bool)
-    common = (head, target, latents, latents, actions, rewards, mask, no_end)
-    one = td_loss(*common, discount=1.0, expectile=0.5, steps=1)
+    common = (head, target, latents, actions, rewards, mask, no_end)
+    after = _after(latents, actions, False)
+    one = td_loss(*common, discount=1.0, expectile=0.5, steps=1, **after)
     torch.testing.assert_close(one["td"], torch.tensor(0.5 * 3 * 36.0 / 3))
     # n = 3 from t=0: 1 + 1 + 1 + 5; t=1: 1 + 1 + 5 (cut at 3); t=2: 1 + 5.
-    three = td_loss(*common, discount=1.0, expectile=0.5, steps=3)
+    three = td_loss(*common, discount=1.0, expectile=0.5, steps=3, **after)
     torch.testing.assert_close(three["td"], torch.tensor(0.5 * (64 + 49 + 36) / 3))
 
 
@@ -147,3 +222,24 @@ def test_nstep_targets_match_a_per_position_reference_on_random_windows() -> Non
         fast = nstep_targets(rewards, value, bootstrap, terminal, 0.9, steps)
         slow = _nstep_reference(rewards, value, bootstrap, terminal, 0.9, steps)
         torch.testing.assert_close(fast[used].double(), slow[used], rtol=1e-5, atol=1e-4)
+
+
+def test_nstep_targets_bootstrap_past_the_window_on_random_windows() -> None:
+    """With the step after the window (value of K + 1 columns, ``next_mask``), the last
+    position bootstraps from column K, for every n, as the per-position reference does."""
+    generator = torch.Generator().manual_seed(3)
+    batch, context = 32, 5
+    rewards = torch.randn(batch, context, generator=generator)
+    value = 10.0 * torch.randn(batch, context + 1, generator=generator)
+    mask = torch.ones(batch, context, dtype=torch.bool)
+    terminations = torch.rand(batch, context, generator=generator) < 0.1
+    next_mask = torch.rand(batch, generator=generator) < 0.7
+    bootstrap, terminal = td_pairs(mask, terminations, next_mask)
+    assert bool(bootstrap[:, -1].any())
+    used = bootstrap | terminal
+    for steps in (1, 2, 5, 7):
+        fast = nstep_targets(rewards, value, bootstrap, terminal, 0.9, steps)
+        slow = _nstep_reference(rewards, value, bootstrap, terminal, 0.9, steps)
+        torch.testing.assert_close(fast[used].double(), slow[used], rtol=1e-5, atol=1e-4)
+    with pytest.raises(ValueError, match="K \\+ 1"):
+        nstep_targets(rewards, value[:, :context], bootstrap, terminal, 0.9, 1)

@@ -24,6 +24,7 @@ ValueEnd = Literal["episode", "termination"]
 ReconLoss = Literal["all", "masked"]
 Attention = Literal["bidirectional", "causal"]
 ReturnToken = Literal["return_to_go", "average"]
+TDNormalization = Literal["none", "reward"]
 
 # Fields older versions wrote to config.json, with why they went (a clear refusal on load).
 RETIRED_FIELDS = {
@@ -144,7 +145,13 @@ class TrainConfig:
     # additive instead of growing by 1/γ a step (docs/method.md, "The return token").
     discount: float = 1.0
     expectile: float | None = None  # ν of Eq. 5; None: paper per family (0.7 / 0.9 / 0.8)
-    td_weight: float = 1.0  # weight of the TD loss in Eq. 6
+    # The unit of the TD loss in Eq. 6: "none" (returns and rewards divided by the data's
+    # best return: a step's reward is ≈ 0.001 of it, and the TD term ≈ 1e-4 of the
+    # reconstruction's, 0.3's setting) or "reward" (divided again by the data's mean
+    # squared scaled reward, so at initialisation the TD term is ≈ 1 like the
+    # reconstruction's). Chosen by measurement with td_weight (docs/method.md, "The TD scale").
+    td_normalization: TDNormalization = "reward"
+    td_weight: float = 1.0  # weight of the TD loss in Eq. 6, in td_normalization's unit
     target_ema: float = 0.005  # Polyak rate of the EMA target used for the bootstrap
     value_design: ValueDesign = "causal"  # see doctor_rl.value (METHOD.md §4)
     # Where q's target is the reward alone: "episode" = every episode end of the data
@@ -203,6 +210,7 @@ class TrainConfig:
             ("value_design", get_args(ValueDesign)),
             ("value_end", get_args(ValueEnd)),
             ("recon_loss", get_args(ReconLoss)),
+            ("td_normalization", get_args(TDNormalization)),
         ):
             value = getattr(self, name)
             if value not in allowed:
@@ -217,6 +225,8 @@ class TrainConfig:
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, int) or value < 1:
                 raise ValueError(f"{name} must be a positive integer, got {value!r}")
+        if not (math.isfinite(self.td_weight) and self.td_weight >= 0):
+            raise ValueError(f"td_weight must be finite and ≥ 0, got {self.td_weight!r}")
         for name in ("lr", "value_lr", "grad_clip", "target_ema"):
             value = getattr(self, name)
             if not (math.isfinite(value) and value > 0):

@@ -102,6 +102,19 @@ def _weighted_recon(losses: dict[str, Tensor], config: TrainConfig) -> Tensor:
     )
 
 
+def shifted_window(batch: dict[str, Tensor]) -> tuple[Tensor, Tensor, Tensor, Tensor]:
+    """(returns, states, actions, timesteps) of each window shifted by one step: its
+    steps 1 … K − 1 and the step after it (the sampler's ``next_*``; zeros where the
+    episode ends first). Its position j is position j's successor, and its last
+    position is the K-step view the double check reads q from."""
+
+    def shift(key: str) -> Tensor:
+        after = batch[f"next_{key}"]
+        return torch.cat([batch[key][:, 1:], after.unsqueeze(1).to(batch[key].dtype)], dim=1)
+
+    return tuple(shift(k) for k in ("returns_to_go", "states", "actions", "timesteps"))  # type: ignore[return-value]
+
+
 def joint_loss(
     doctor: Doctor,
     target: Doctor,
@@ -110,11 +123,15 @@ def joint_loss(
     config: TrainConfig,
     expectile: float,
     td: bool = True,
+    td_unit: float = 1.0,
 ) -> dict[str, Tensor]:
     """Eq. 6 on one batch: reconstruction (Eq. 4, MSE on normalised tokens, equal weight
-    per modality) plus the TD loss (Eq. 5). The reconstruction counts every valid token,
-    visible or masked, as MTM's ``forward_loss`` does (``recon_loss="masked"``: only the
-    masked ones). ``td=False``: the reconstruction alone (MTM)."""
+    per modality) plus the TD loss (Eq. 5) divided by ``td_unit``
+    (:meth:`Normalization.td_loss_unit`) and weighted by ``config.td_weight``. The
+    reconstruction counts every valid token, visible or masked, as MTM's
+    ``forward_loss`` does (``recon_loss="masked"``: only the masked ones). ``td=False``:
+    the reconstruction alone (MTM). Besides the logged terms: ``recon`` and ``td_term``,
+    the two summands of ``loss``, and ``td_share_loss``, the second's share of it."""
     returns, states = batch["returns_to_go"], batch["states"]
     actions, timesteps, mask = batch["actions"], batch["timesteps"], batch["mask"]
     recon = doctor.transformer(returns, states, actions, timesteps, visible)
@@ -139,30 +156,38 @@ def joint_loss(
         losses["loss"] = _weighted_recon(losses, config)
         return losses
     latents = doctor.value_inputs(recon, states, actions, timesteps)
+    shifted = shifted_window(batch)
     with torch.no_grad():
-        target_recon = (
-            target.transformer(returns, states, actions, timesteps, visible)
-            if doctor.design == "paper"
+        target_recon = target.transformer(*shifted, visible) if doctor.design == "paper" else None
+        next_target_latents = target.value_inputs(target_recon, *shifted[1:])
+        here = (
+            target.value_inputs(None, states, actions, timesteps)
+            if doctor.design == "iql"
             else None
         )
-        target_latents = target.value_inputs(target_recon, states, actions, timesteps)
     temporal = td_loss(
         doctor.value_head,
         target.value_head,
         latents,
-        target_latents,
         actions,
         batch["rewards"],
         mask,
         batch["episode_ends"] if config.value_end == "episode" else batch["terminations"],
         config.discount,
         expectile,
+        next_target_latents=next_target_latents,
+        next_actions=shifted[2],
+        next_mask=batch["next_mask"],
+        target_latents=here,
         floor=returns if config.value_mc_floor else None,
         steps=config.td_steps,
     )
-    losses["td"] = temporal["td"]
+    losses["td"] = temporal["td"] / td_unit
     losses["q_mean"] = temporal["q_mean"].detach()
-    losses["loss"] = _weighted_recon(losses, config) + config.td_weight * losses["td"]
+    losses["recon"] = _weighted_recon(losses, config)
+    losses["td_term"] = config.td_weight * losses["td"]
+    losses["loss"] = losses["recon"] + losses["td_term"]
+    losses["td_share_loss"] = (losses["td_term"] / losses["loss"].clamp(min=1e-30)).detach()
     return losses
 
 

@@ -3,6 +3,7 @@ sees a half-written file."""
 
 from __future__ import annotations
 
+import csv
 import fcntl
 import json
 import os
@@ -78,3 +79,20 @@ def update_json(path: Path, change: Callable[[dict[str, Any]], None]) -> dict[st
         change(payload)
         write_json(path, payload)
     return payload
+
+
+def truncate_csv(path: Path, column: str, last: int) -> None:
+    """Drop the rows of a log whose ``column`` is past ``last`` (the checkpoint a run
+    resumes from), so a resumed run's log reads as if it had never stopped; rewritten
+    atomically."""
+    if not path.exists():
+        return
+    with path.open() as f:
+        reader = csv.DictReader(f)
+        fields = list(reader.fieldnames or [])
+        kept = [row for row in reader if int(row[column]) <= last]
+    with atomic_path(path) as tmp, tmp.open("w", newline="") as f:
+        writer = csv.DictWriter(f, fieldnames=fields)
+        if fields:
+            writer.writeheader()
+            writer.writerows(kept)

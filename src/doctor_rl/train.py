@@ -30,7 +30,7 @@ from doctor_rl.data.normalization import Normalization
 from doctor_rl.data.sampler import Batch, WindowSampler
 from doctor_rl.devices import torch_device
 from doctor_rl.doctor import Doctor, value_calibration
-from doctor_rl.files import write_json
+from doctor_rl.files import truncate_csv, write_json
 from doctor_rl.methods import get_method
 from doctor_rl.model import sample_training_mask
 from doctor_rl.provenance import code_version, package_versions
@@ -70,7 +70,7 @@ def batch_to_tensors(
         return (host.pin_memory() if pinned else host).to(device, non_blocking=True)
 
     mask = tensor("mask")
-    return {
+    tensors = {
         "states": norm.states(tensor("observations")) * mask.unsqueeze(-1),
         "actions": tensor("actions"),
         "returns_to_go": tensor("returns_to_go") / norm.return_scale,
@@ -80,22 +80,16 @@ def batch_to_tensors(
         "timesteps": tensor("timesteps"),
         "mask": mask,
     }
-
-
-def truncate_csv(path: Path, column: str, last: int) -> None:
-    """Drop the rows of a log whose ``column`` is past ``last`` (the checkpoint a run
-    resumes from), so a resumed run's log reads as if it had never stopped."""
-    if not path.exists():
-        return
-    with path.open() as f:
-        reader = csv.DictReader(f)
-        fields = list(reader.fieldnames or [])
-        kept = [row for row in reader if int(row[column]) <= last]
-    with path.open("w", newline="") as f:
-        writer = csv.DictWriter(f, fieldnames=fields)
-        if fields:
-            writer.writeheader()
-            writer.writerows(kept)
+    if "next_mask" in batch:  # the step after the window (data.sampler): the TD bootstrap's
+        next_mask = tensor("next_mask")
+        tensors |= {
+            "next_states": norm.states(tensor("next_observations")) * next_mask.unsqueeze(-1),
+            "next_actions": tensor("next_actions"),
+            "next_returns_to_go": tensor("next_returns_to_go") / norm.return_scale,
+            "next_timesteps": tensor("next_timesteps"),
+            "next_mask": next_mask,
+        }
+    return tensors
 
 
 def resume_fixed(config: TrainConfig) -> dict[str, Any]:
@@ -269,17 +263,18 @@ class Trainer:
         self.model.train()
         with torch.autocast(self.device.type, dtype=torch.bfloat16, enabled=config.runtime.bf16):
             losses = self.method.loss(
-                self.model, self.target, batch, visible, config, self.expectile
+                self.model, self.target, batch, visible, config, self.expectile, self.normalization
             )
         for optimizer in self.optimizers.values():
             optimizer.zero_grad(set_to_none=True)
-        losses["loss"].backward()  # type: ignore[no-untyped-call]
+        logged = self.method.backward(losses, self.model)
         torch.nn.utils.clip_grad_norm_(self.model.parameters(), config.grad_clip, foreach=True)
         for optimizer in self.optimizers.values():
             optimizer.step()
         self.method.after_step(self.model, self.target, config)
         self.step += 1
-        return {key: float(value.detach()) for key, value in losses.items()} | {"lr": lr}
+        scalars = {key: float(value.detach()) for key, value in losses.items()}
+        return scalars | logged | {"lr": lr}
 
     # ------------------------------------------------------------------ loop
     def train(self, resume: bool = False, until: int | None = None) -> dict[str, Any]:
@@ -290,8 +285,9 @@ class Trainer:
         metrics_path = self.run_dir / "metrics.csv"
         new_file = not metrics_path.exists() or metrics_path.stat().st_size == 0
         writer_file = metrics_path.open("a", newline="")
+        logged = (*METRICS, *self.method.metrics)
         writer = csv.DictWriter(
-            writer_file, fieldnames=["step", *METRICS, "lr", "steps_per_s", "wall_s"]
+            writer_file, fieldnames=["step", *logged, "lr", "steps_per_s", "wall_s"]
         )
         if new_file:
             writer.writeheader()
@@ -308,7 +304,7 @@ class Trainer:
                     now = time.perf_counter()
                     rate = window_steps / max(now - window_start, 1e-9)
                     window_start, window_steps = now, 0
-                    row = {"step": self.step, **{k: round(last[k], 6) for k in METRICS}}
+                    row = {"step": self.step, **{k: round(last[k], 6) for k in logged}}
                     row |= {
                         "lr": last["lr"],
                         "steps_per_s": round(rate, 3),
@@ -317,7 +313,7 @@ class Trainer:
                     writer.writerow(row)
                     writer_file.flush()
                     if board is not None:
-                        for key in METRICS:
+                        for key in logged:
                             board.add_scalar(f"train/{key}", last[key], self.step)
                     if bar is not None:
                         bar.set_postfix(

@@ -15,12 +15,17 @@ Three designs, chosen by ``TrainConfig.value_design``:
   value-pass latents (no TD gradient reaches the transformer): V by expectile
   regression on ``min(Q̄)``, Q by MSE on ``r + γ V(next)``.
 
-Eq. 5 is applied between consecutive valid steps of a window, bootstrapping from
-an EMA target copy of model and head; a terminal step's target is its reward; the
-last valid step of a window (its successor is outside) has no target. With
-``TrainConfig.td_steps = n > 1`` the target is the n-step return inside the window
-(as the released code does): the rewards of up to n steps, then the bootstrap; a
-chain cut short by the window's end bootstraps from the last valid step's value.
+Eq. 5 is applied at every valid step of a window whose successor exists in the
+episode, the window's last position included (METHOD.md §4 item 3: that is where the
+double check reads q). The bootstrap of position j is the EMA target's value at
+position j of the window shifted by one step (the sampler draws the step after the
+window), so every position learns from a view of its own length, and the last one
+from exactly the K-step view acting uses. A terminal step's target is its reward; a
+step whose successor is not in the data (a truncated episode's last step, with
+``value_end="termination"``) has no target. With ``TrainConfig.td_steps = n > 1`` the
+target is the n-step return inside the window (as the released code does): the
+rewards of up to n steps, then the bootstrap; a chain cut short bootstraps from the
+value of the step where it stops.
 """
 
 from __future__ import annotations
@@ -75,10 +80,17 @@ class ValueHead(nn.Module):
         return self.v(latent.detach()).squeeze(-1)  # type: ignore[no-any-return]
 
 
-def td_pairs(mask: Tensor, terminations: Tensor) -> tuple[Tensor, Tensor]:
-    """Which steps get a TD target: (bootstrapped from t+1, terminal) masks, (B, K)."""
-    bootstrap = torch.zeros_like(mask)
-    bootstrap[:, :-1] = mask[:, :-1] & mask[:, 1:] & ~terminations[:, :-1]
+def td_pairs(
+    mask: Tensor, terminations: Tensor, next_mask: Tensor | None = None
+) -> tuple[Tensor, Tensor]:
+    """Which steps get a TD target: (bootstrapped from t+1, terminal) masks, (B, K).
+    ``next_mask`` (B,): the step after the window exists; then the last position is
+    bootstrapped too (None: it is not, as for a window with nothing after it)."""
+    successor = torch.zeros_like(mask)
+    successor[:, :-1] = mask[:, 1:]
+    if next_mask is not None:
+        successor[:, -1] = next_mask
+    bootstrap = mask & successor & ~terminations
     terminal = mask & terminations
     return bootstrap, terminal
 
@@ -91,21 +103,29 @@ def nstep_targets(
     discount: float,
     steps: int,
 ) -> Tensor:
-    """n-step TD targets inside the window, (B, K); ``value`` (B, K) is the EMA target's
-    value at every position. From position t: add ``γ^m r_{t+m}`` for m = 0 … n − 1,
-    stop at a terminal step (no bootstrap), bootstrap ``γ^n value_{t+n}`` after n steps,
-    and where the window ends first (position j's successor is outside) bootstrap from
-    ``value_j`` in place of ``r_j`` onwards. Positions without a target (neither
-    ``bootstrap`` nor ``terminal``) get 0 and are masked out by the caller."""
+    """n-step TD targets inside the window, (B, K); ``value`` is the EMA target's value
+    of every step: (B, K + 1), column j the value of the window's step j, column K that
+    of the step after the window (column 0 is never read), or (B, K) when no position
+    past the window is bootstrapped. From position t: add ``γ^m r_{t+m}`` for
+    m = 0 … n − 1, stop at a terminal step (no bootstrap), bootstrap
+    ``γ^(m+1) value_{t+m+1}`` after n steps or at the window's last position, and where
+    the chain reaches a step j without a target first (its successor is not in the
+    data) bootstrap from ``value_j`` in place of ``r_j`` onwards. Positions without a
+    target (neither ``bootstrap`` nor ``terminal``) get 0 and are masked out by the caller."""
     if steps < 1:
         raise ValueError(f"td_steps must be ≥ 1, got {steps}")
     context = rewards.shape[1]
+    if value.shape[1] == context and bool(bootstrap[:, -1].any()):
+        raise ValueError(
+            "the window's last position is bootstrapped: value needs the step after "
+            f"the window (K + 1 = {context + 1} columns), got {context}"
+        )
     index = torch.arange(context, device=rewards.device)
 
     def ahead(x: Tensor, m: int) -> Tensor:
-        """``x`` at position t + m for every t, clamped to the window's last position
-        where t + m is past it (never read: a chain stops at the window's end)."""
-        return x[:, torch.clamp(index + m, max=context - 1)]
+        """``x`` at position t + m for every t, clamped to ``x``'s last column where
+        t + m is past it (never read: a chain stops at the window's end)."""
+        return x[:, torch.clamp(index + m, max=x.shape[1] - 1)]
 
     target = torch.zeros_like(rewards)
     zero = torch.zeros_like(rewards)
@@ -132,35 +152,44 @@ def td_loss(
     head: ValueHead,
     target_head: ValueHead,
     latents: Tensor,
-    target_latents: Tensor,
     actions: Tensor,
     rewards: Tensor,
     mask: Tensor,
     terminations: Tensor,
     discount: float,
     expectile: float,
+    *,
+    next_target_latents: Tensor,
+    next_actions: Tensor,
+    next_mask: Tensor,
+    target_latents: Tensor | None = None,
     floor: Tensor | None = None,
     steps: int = 1,
 ) -> dict[str, Tensor]:
-    """Eq. 5 over a batch of windows; ``latents`` (B, K, width) from the online model,
-    ``target_latents`` from the EMA target (no gradient). ``terminations`` marks the
-    steps whose target is their reward alone; ``floor`` (B, K), if given, lower-bounds
-    every target (the data's return-to-go: a Monte-Carlo floor); ``steps`` is the n of
-    the n-step target (1: Eq. 5 as written)."""
-    bootstrap, terminal = td_pairs(mask, terminations)
+    """Eq. 5 over a batch of windows. ``latents`` (B, K, width) from the online model;
+    ``next_target_latents`` from the EMA target (no gradient) over the window shifted by
+    one step, whose actions are ``next_actions`` (B, K, act_dim) and whose last step
+    exists where ``next_mask`` (B,); ``target_latents``: the target over the window
+    itself (``iql`` only: its V regresses on the target's Q of the same step).
+    ``terminations`` marks the steps whose target is their reward alone; ``floor``
+    (B, K), if given, lower-bounds every target (the data's return-to-go: a Monte-Carlo
+    floor); ``steps`` is the n of the n-step target (1: Eq. 5 as written)."""
+    bootstrap, terminal = td_pairs(mask, terminations, next_mask)
     used = bootstrap | terminal
     count = used.sum().clamp(min=1)
     zero = torch.zeros((), device=latents.device)
     with torch.no_grad():
         if head.design == "iql":
-            value = target_head.state_value(target_latents)
+            successor = target_head.state_value(next_target_latents)
         else:
-            value = target_head.q(target_latents, actions)
-        target = nstep_targets(rewards, value.float(), bootstrap, terminal, discount, steps)
+            successor = target_head.q(next_target_latents, next_actions)
+        # column j + 1: the value of position j's successor (the shifted window's j)
+        value = torch.cat([torch.zeros_like(successor[:, :1]), successor], dim=1).float()
+        target = nstep_targets(rewards, value, bootstrap, terminal, discount, steps)
         if floor is not None:
             target = torch.maximum(target, floor.float())
     if head.design == "iql":
-        assert head.q2 is not None
+        assert head.q2 is not None and target_latents is not None
         detached = latents.detach()
         with torch.no_grad():
             target_q = target_head.q(target_latents, actions).float()

@@ -52,6 +52,9 @@ class Normalization:
     # None: the token is the return-to-go (DT's); H: the average token of horizon H
     # (:func:`token_factor`; the model's ``return_token = "average"``, H = its max_timestep).
     return_token_horizon: int | None = None
+    # Mean square of the scaled per-step rewards ``(r / return_scale)²`` over the data: the
+    # unit of the TD loss under ``td_normalization = "reward"`` (None: a run from before 0.4).
+    reward_mean_square: float | None = None
 
     @classmethod
     def from_dataset(
@@ -73,7 +76,22 @@ class Normalization:
             return_token_min=float(tokens.min()),
             return_token_max=float(tokens.max()),
             return_token_horizon=token_horizon,
+            reward_mean_square=float(np.mean(np.square(dataset.rewards / scale))),
         )
+
+    def td_loss_unit(self, normalization: str) -> float:
+        """What the TD loss is divided by (``TrainConfig.td_normalization``): 1 for
+        ``"none"`` (return-scale units), the mean squared scaled reward for ``"reward"``,
+        so that q ≈ 0 at initialisation gives a TD loss ≈ 1 whatever the task's reward
+        scale (docs/method.md, "The TD scale")."""
+        if normalization == "none":
+            return 1.0
+        if self.reward_mean_square is None:
+            raise ValueError(
+                "normalization.json has no reward_mean_square (a run from before 0.4): "
+                "train it with td_normalization 'none'"
+            )
+        return max(self.reward_mean_square, 1e-12)
 
     def __post_init__(self) -> None:
         if len(self.state_mean) != len(self.state_std):
@@ -89,6 +107,9 @@ class Normalization:
                 f"return_scale must be finite and positive (returns are divided by it), "
                 f"got {self.return_scale!r}"
             )
+        rms = self.reward_mean_square
+        if rms is not None and not (math.isfinite(rms) and rms >= 0):
+            raise ValueError(f"reward_mean_square must be finite and ≥ 0, got {rms!r}")
         if self.max_timestep < 0:
             raise ValueError(f"max_timestep must be at least 0, got {self.max_timestep}")
         low, high = self.return_token_min, self.return_token_max

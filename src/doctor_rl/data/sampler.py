@@ -8,7 +8,9 @@ cross an episode boundary; an episode shorter than the window (or, with
 and ``mask`` is False there.
 Batches are float32 / int64 / bool numpy arrays, ready for ``torch.from_numpy``:
 ``observations, actions, rewards, returns_to_go, terminations, timesteps, mask,
-episode_index``.
+episode_index``, and the step after each window (``next_observations, next_actions,
+next_returns_to_go, next_timesteps``, valid where ``next_mask``). Drawing the next step
+takes no random numbers, so the windows a seed draws are the same with or without it.
 """
 
 from __future__ import annotations
@@ -76,6 +78,21 @@ class WindowSampler:
         invalid = ~mask
         for key in ("observations", "actions", "rewards", "returns_to_go", "timesteps"):
             batch[key][invalid] = 0
+        # The step after the window (its successor in the episode, if any): the window
+        # shifted by one step is ``window[1:] + next``, whose last position is the view
+        # the double check reads q from (doctor_rl.value: the bootstrap of every position).
+        after = offsets + k
+        has_next = after < lengths
+        next_index = self._starts[episodes] + np.minimum(after, lengths - 1)
+        batch |= {
+            "next_observations": ds.observations[next_index],
+            "next_actions": ds.actions[next_index],
+            "next_returns_to_go": self.returns_to_go[next_index],
+            "next_timesteps": self._timesteps[next_index].astype(np.int64),
+            "next_mask": has_next,
+        }
+        for key in ("next_observations", "next_actions", "next_returns_to_go", "next_timesteps"):
+            batch[key][~has_next] = 0
         return batch
 
     def state_dict(self) -> dict[str, Any]:

@@ -18,13 +18,13 @@ from doctor_rl.data.dataset import EpisodeDataset
 from doctor_rl.doctor import Doctor
 from doctor_rl.double_check import DoubleCheckConfig
 from doctor_rl.evaluate import evaluate
-from doctor_rl.files import write_json
+from doctor_rl.files import truncate_csv, write_json
 from doctor_rl.finetune.buffer import TrajectoryBuffer, episode_seed, rollout
 from doctor_rl.finetune.config import FinetuneConfig
 from doctor_rl.finetune.logs import EPISODE_FIELDS, EVAL_FIELDS, append_row, read_csv
 from doctor_rl.methods import get_method
 from doctor_rl.provenance import code_version, package_versions
-from doctor_rl.train import Trainer, learning_rate, truncate_csv
+from doctor_rl.train import Trainer, learning_rate
 
 
 # ---------------------------------------------------------------------- the loop

@@ -47,6 +47,9 @@ class Method(ABC):
     # Acts through the double check (BatchedDoctorPolicy; N = 1 without a value head), so
     # its evaluations record a DoubleCheckConfig.
     double_check: ClassVar[bool] = False
+    # What this method logs per step beyond the shared ``METRICS`` of doctor_rl.train
+    # (the keys of :meth:`loss` or :meth:`backward`), as metrics.csv columns.
+    metrics: ClassVar[tuple[str, ...]] = ()
 
     def preset(self, name: str, task: str) -> TrainConfig:
         """This method's config for preset ``name`` (``paper``, ``cpu``, ``tiny``) on
@@ -69,9 +72,15 @@ class Method(ABC):
         visible: Tensor,
         config: TrainConfig,
         expectile: float,
+        normalization: Normalization,
     ) -> dict[str, Tensor]:
         """The losses of one batch; ``"loss"`` is minimised, the others are logged
-        (``METRICS`` of :mod:`doctor_rl.train`)."""
+        (``METRICS`` of :mod:`doctor_rl.train`). ``normalization``: the run's statistics."""
+
+    def backward(self, losses: dict[str, Tensor], model: nn.Module) -> dict[str, float]:
+        """The gradients of one step's ``losses`` into ``.grad``, and what to log of them."""
+        losses["loss"].backward()  # type: ignore[no-untyped-call]
+        return {}
 
     def after_step(  # noqa: B027  (a hook: most methods do nothing here)
         self, model: nn.Module, target: nn.Module | None, config: TrainConfig

@@ -50,6 +50,7 @@ class DTMethod(Method):
         visible: Tensor,
         config: TrainConfig,
         expectile: float,
+        normalization: Normalization,
     ) -> dict[str, Tensor]:
         assert isinstance(model, DecisionTransformer)
         return dt_loss(model, batch)

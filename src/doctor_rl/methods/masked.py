@@ -22,6 +22,7 @@ class DoctorMethod(Method):
     name: ClassVar[str] = "doctor"
     value_head: ClassVar[bool] = True
     double_check: ClassVar[bool] = True
+    metrics: ClassVar[tuple[str, ...]] = ("td_share_loss", "td_share_grad")
 
     def build(
         self, config: TrainConfig, obs_dim: int, act_dim: int, context: int
@@ -50,11 +51,45 @@ class DoctorMethod(Method):
         visible: Tensor,
         config: TrainConfig,
         expectile: float,
+        normalization: Normalization,
     ) -> dict[str, Tensor]:
         assert isinstance(model, Doctor) and isinstance(target, Doctor)
         # The TD term of Eq. 6 trains the value head; without one (MTM) only the
         # reconstruction is left.
-        return joint_loss(model, target, batch, visible, config, expectile, td=self.value_head)
+        if not self.value_head:
+            return joint_loss(model, target, batch, visible, config, expectile, td=False)
+        unit = normalization.td_loss_unit(config.td_normalization)
+        return joint_loss(model, target, batch, visible, config, expectile, td_unit=unit)
+
+    def backward(self, losses: dict[str, Tensor], model: nn.Module) -> dict[str, float]:
+        """The TD term's gradient and the reconstruction's, taken apart (the value pass and
+        the reconstruction pass are separate graphs, so this costs what one backward of
+        their sum does), then summed into ``.grad``. Logged: the TD term's share of the
+        gradient norm that reaches the shared transformer, ``|g_TD| / (|g_TD| + |g_rec|)``
+        (METHOD.md §4 item 4)."""
+        if not self.value_head:
+            return super().backward(losses, model)
+        assert isinstance(model, Doctor)
+        shared = [p for p in model.transformer.parameters() if p.requires_grad]
+        td_term = losses["td_term"]
+        td_grads: tuple[Tensor | None, ...] = (None,) * len(shared)
+        if td_term.requires_grad:
+            # "paper" reads q from the reconstruction pass: the graphs are shared there
+            keep = model.design == "paper"
+            heads = [p for p in model.value_head.parameters() if p.requires_grad]
+            grads = torch.autograd.grad(
+                td_term, shared + heads, retain_graph=keep, allow_unused=True
+            )
+            td_grads = grads[: len(shared)]
+            for head, grad in zip(heads, grads[len(shared) :], strict=True):
+                head.grad = grad
+        losses["recon"].backward()  # type: ignore[no-untyped-call]
+        td_norm = _norm([g for g in td_grads if g is not None])
+        recon_norm = _norm([p.grad for p in shared if p.grad is not None])
+        for p, g in zip(shared, td_grads, strict=True):
+            if g is not None:
+                p.grad = g if p.grad is None else p.grad.add_(g)
+        return {"td_share_grad": td_norm / max(td_norm + recon_norm, 1e-30)}
 
     def after_step(self, model: nn.Module, target: nn.Module | None, config: TrainConfig) -> None:
         """The EMA update of the target the value head bootstraps from (MTM: none, its
@@ -81,6 +116,13 @@ class DoctorMethod(Method):
         )
 
 
+def _norm(tensors: list[Tensor]) -> float:
+    """The global L2 norm of a list of gradients (0 for none)."""
+    if not tensors:
+        return 0.0
+    return float(torch.linalg.vector_norm(torch.stack(torch._foreach_norm(tensors))))
+
+
 class MTMMethod(DoctorMethod):
     """MTM (Wu et al. 2023): Doctor's network and reconstruction loss without the TD term;
     it acts on the return token it is given (the double check with N = 1, no values). It
@@ -89,3 +131,4 @@ class MTMMethod(DoctorMethod):
 
     name: ClassVar[str] = "mtm"
     value_head: ClassVar[bool] = False
+    metrics: ClassVar[tuple[str, ...]] = ()
