@@ -1,5 +1,6 @@
 """Rebuild recorded datasets from scratch and compare their content hashes with the
-recorded ones (doctor_rl/data/recorded.py).
+recorded ones (doctor_rl/data/recorded.py), in the portable build mode (``--native``:
+the native one); ``--record`` writes a first row for a task with no hash in that mode.
 
     python -m benchmarks.data.check_build_hashes --tasks hopper-medium-replay,hopper-medium \
         --minari /tmp/fresh-minari
@@ -58,19 +59,39 @@ def main() -> None:
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--minari", type=Path, required=True, help="a fresh Minari folder")
     parser.add_argument("--out", type=Path, default=DATASETS / "build_hashes_check.json")
+    parser.add_argument(
+        "--native", action="store_true", help="check native-mode builds (default: portable)"
+    )
+    parser.add_argument(
+        "--record",
+        action="store_true",
+        help="a task with no recorded hash in this mode gets a row without a comparison "
+        "(its first recording, for doctor_rl/data/recorded.py)",
+    )
     args = parser.parse_args()
     env = {**os.environ, "MINARI_DATASETS_PATH": str(args.minari / "datasets")}
     versions = installed_versions()
     # Rows of earlier runs with other package versions (or other tasks) are kept.
     previous = json.loads(args.out.read_text())["rows"] if args.out.exists() else []
     wanted = {t for t in args.tasks.split(",") if t}
+    mode = "native" if args.native else "portable"
+    # A row is replaced only by the same task, versions, mode and host CPU: one file can
+    # hold a hash confirmed on two kinds of CPU.
     rows: list[dict[str, Any]] = [
-        r for r in previous if r["task"] not in wanted or r["installed_versions"] != versions
+        r
+        for r in previous
+        if r["task"] not in wanted
+        or r["installed_versions"] != versions
+        or r.get("build_mode", "native") != mode
+        or r.get("host_cpu", host_cpu()) != host_cpu()
     ]
     for task in [t for t in args.tasks.split(",") if t]:
-        build = recorded_build(task, args.seed, None)
-        if build is None:
-            raise SystemExit(f"--tasks: no recorded hash for {task} with seed {args.seed}")
+        build = recorded_build(task, args.seed, None, mode)
+        if build is None and not args.record:
+            raise SystemExit(
+                f"--tasks: no recorded hash for a {mode} build of {task} with seed "
+                f"{args.seed} (--record writes its first one)"
+            )
         started = time.perf_counter()
         info = subprocess.run(
             [*CLI, "data", "info", task, "--json"],
@@ -81,7 +102,8 @@ def main() -> None:
         built_here = info.returncode != 0  # not built there yet
         if built_here:
             subprocess.run(
-                [*CLI, "data", "build", task, "--quiet", "--seed", str(args.seed)],
+                [*CLI, "data", "build", task, "--quiet", "--seed", str(args.seed)]
+                + (["--native"] if args.native else []),
                 env=env,
                 check=True,
             )
@@ -93,16 +115,25 @@ def main() -> None:
                 check=True,
             )
         found = json.loads(info.stdout[info.stdout.index("{") :])
+        if found.get("build_mode") != mode:
+            raise SystemExit(
+                f"{task} in {args.minari} was built in the {found.get('build_mode')} mode, "
+                f"not {mode}: use a fresh --minari folder"
+            )
         row: dict[str, Any] = {
             "task": task,
             "seed": args.seed,
-            "steps": build.steps,
+            "steps": found["steps"],
+            "build_mode": mode,
+            "host_cpu": found.get("host_cpu"),
             "installed_versions": versions,
-            "recorded_hash": build.content_hash,
-            "recorded_in": build.source,
+            "recorded_hash": None if build is None else build.content_hash,
+            "recorded_in": None if build is None else build.source,
             "rebuilt_hash": found["content_hash"],
-            "match": found["content_hash"] == build.content_hash,
-            "differing_packages": {
+            "match": None if build is None else found["content_hash"] == build.content_hash,
+            "differing_packages": {}
+            if build is None
+            else {
                 name: {"recorded": want, "installed": got}
                 for name, (want, got) in differing(versions, build).items()
             },
@@ -113,7 +144,9 @@ def main() -> None:
         robot = task.split("-")[0]
         if not task.startswith("maze2d") and not task.endswith("-random"):
             folder = f"{robot}-seed{args.seed}"
-            source = ROOT / build.source
+            source = ROOT / (
+                build.source if build else f"docs/results/datasets/build_locomotion_{robot}.json"
+            )
             if task.endswith("short-replay"):
                 # Its own short run: compared with the full run's first chunks, which the
                 # same PPO and seed must reproduce evaluation for evaluation.
@@ -133,7 +166,9 @@ def main() -> None:
             args.out,
             {
                 "command": "python -m benchmarks.data.check_build_hashes "
-                f"--tasks {args.tasks} --seed {args.seed} --minari <fresh folder>",
+                f"--tasks {args.tasks} --seed {args.seed} --minari <fresh folder>"
+                + (" --native" if args.native else "")
+                + (" --record" if args.record else ""),
                 "machine": f"{platform.machine()}, {os.cpu_count()} cores, "
                 f"Python {platform.python_version()}",
                 "host_cpu": host_cpu(),

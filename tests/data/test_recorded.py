@@ -70,6 +70,35 @@ def test_recorded_hashes_are_the_ones_the_result_files_hold() -> None:
         )
 
 
+def test_every_portable_hash_is_in_the_portable_builds_file() -> None:
+    """A hash recorded for the portable mode was built in that mode, on the host CPU the
+    row names (docs/results/datasets/build_hashes_portable.json)."""
+    rows = json.loads((ROOT / recorded.PORTABLE).read_text())["rows"]
+    portable = [b for b in RECORDED_BUILDS if "portable" in b.modes]
+    assert portable
+    for build in portable:
+        mine = [r for r in rows if r["task"] == build.task and r["seed"] == build.seed]
+        assert mine, build.task
+        assert all(r["build_mode"] == "portable" and r["host_cpu"] for r in mine)
+        assert all(r["rebuilt_hash"] == build.content_hash for r in mine), build.task
+
+
+def test_the_verdict_knows_the_build_mode() -> None:
+    """Only a hash recorded for the build's mode is compared; otherwise the verdict says
+    that none is recorded for this mode yet, naming the one that is."""
+    native_only = recorded_build("hopper-medium", 0, None, "native")
+    assert native_only is not None and recorded_build("hopper-medium", 0, None, "portable") is None
+    note = after_build("hopper-medium", 0, None, False, "ab" * 32, RECORDED_VERSIONS, "portable")
+    assert note is not None and "no hash of a portable build of hopper-medium" in note
+    assert native_only.content_hash[:12] in note and "native mode" in note
+    maze = recorded_build("maze2d-umaze", 0, None, "portable")
+    assert maze is not None and maze == recorded_build("maze2d-umaze", 0, None, "native")
+    same = after_build(
+        "maze2d-umaze", 0, None, False, maze.content_hash, RECORDED_VERSIONS, "portable"
+    )
+    assert same is not None and same.startswith("sha256 matches")
+
+
 def _with(monkeypatch: pytest.MonkeyPatch, **versions: str) -> None:
     mine = {**RECORDED_VERSIONS, **{k.replace("_", "-"): v for k, v in versions.items()}}
     monkeypatch.setattr(recorded, "installed_versions", lambda packages=DATA_PACKAGES: mine)
@@ -117,7 +146,12 @@ def test_after_a_build_the_verdict_names_the_package() -> None:
 def test_data_build_prints_the_verdict(minari_root: Path, monkeypatch: pytest.MonkeyPatch) -> None:
     """The CLI says, in one line each, what may differ before and what did after."""
     fake = RecordedBuild(
-        "maze2d-umaze", 0, 300, "0" * 64, "docs/results/datasets/build_maze2d.json"
+        "maze2d-umaze",
+        0,
+        300,
+        "0" * 64,
+        "docs/results/datasets/build_maze2d.json",
+        modes=("portable",),  # what `data build` runs by default
     )
     monkeypatch.setattr(recorded, "RECORDED_BUILDS", (fake,))
     _with(monkeypatch, numpy="1.0.0")

@@ -71,7 +71,7 @@ def data_build(
     typer.echo(f"building {resolved.local_dataset_id}: {size}, seed {seed}", err=True)
     reduced = policy_steps is not None or checkpoint_every is not None
     mode: BuildMode = "native" if native else "portable"
-    note = recorded.before_build(resolved.name, seed, steps, reduced)
+    note = recorded.before_build(resolved.name, seed, steps, reduced, mode)
     if note:
         typer.echo(note, err=True)
     result = build_dataset(
@@ -99,6 +99,7 @@ def data_build(
         reduced,
         result.metadata["content_hash"],
         result.metadata["package_versions"],
+        mode,
     )
     if verdict:
         typer.echo(verdict, err=True)
@@ -139,6 +140,9 @@ def data_info(
             recipe=built.get("recipe", {}).get("name"),
             seed=built.get("seed"),
             built_by=built.get("code_version"),
+            # a build from before the modes was native
+            build_mode=built.get("build_mode", {}).get("mode", "native"),
+            host_cpu=built.get("host_cpu"),
             reference_scores=built.get("reference_scores"),
         )
     elif "ref_min_score" in dataset.metadata:

@@ -16,6 +16,7 @@ from __future__ import annotations
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 
+from doctor_rl.data.portable import BuildMode
 from doctor_rl.provenance import host_cpu, versions_of
 from doctor_rl.tasks import TASKS
 
@@ -48,6 +49,9 @@ class RecordedBuild:
     source: str  # the result file that recorded it
     # Other versions measured to give the same hash (package → versions).
     also_reproduced_with: Mapping[str, tuple[str, ...]] = field(default_factory=dict)
+    # The build modes (doctor_rl.data.portable) measured to give this hash. The hashes
+    # recorded before 0.4 were made in the native mode on an Intel Xeon (AVX-512) host.
+    modes: tuple[BuildMode, ...] = ("native",)
 
     def accepts(self, package: str, version: str) -> bool:
         return version == RECORDED_VERSIONS[package] or version in self.also_reproduced_with.get(
@@ -58,6 +62,8 @@ class RecordedBuild:
 _HOPPER = "docs/results/datasets/build_locomotion_hopper.json"
 _WALKER = "docs/results/datasets/build_locomotion_walker2d.json"
 _MAZE = "docs/results/datasets/build_maze2d.json"
+# Builds in the portable mode (check_build_hashes --record), one row per host CPU.
+PORTABLE = "docs/results/datasets/build_hashes_portable.json"
 
 RECORDED_BUILDS: tuple[RecordedBuild, ...] = (
     RecordedBuild(
@@ -148,6 +154,9 @@ RECORDED_BUILDS: tuple[RecordedBuild, ...] = (
         # rebuilt with MuJoCo 4.1.0 on 2026-12-16: the same hash (the point mass has no
         # contacts; Hopper's differ after one chunk).
         also_reproduced_with={"mujoco": ("4.1.0",)},
+        # built in the portable mode on an AMD EPYC host on 2026-12-21: the same hash
+        # (no torch in the recipe; build_hashes_portable.json)
+        modes=("native", "portable"),
     ),
     RecordedBuild(
         "maze2d-medium",
@@ -193,11 +202,19 @@ def describe(diff: Mapping[str, tuple[str, str]], side: str = "installed") -> st
     )
 
 
-def recorded_build(task: str, seed: int, steps: int | None) -> RecordedBuild | None:
-    """The recorded build a ``data build`` with these arguments should reproduce (``steps``
-    None = the task's default size), or None when no hash was recorded for them."""
+def recorded_build(
+    task: str, seed: int, steps: int | None, mode: BuildMode = "native"
+) -> RecordedBuild | None:
+    """The recorded build a ``data build`` with these arguments, in build mode ``mode``,
+    should reproduce (``steps`` None = the task's default size), or None when no hash
+    was recorded for them."""
     for build in RECORDED_BUILDS:
-        if build.task == task and build.seed == seed and steps in (None, build.steps):
+        if (
+            build.task == task
+            and build.seed == seed
+            and steps in (None, build.steps)
+            and mode in build.modes
+        ):
             return build
     return None
 
@@ -209,11 +226,13 @@ def recorded_for_hash(task: str, content_hash: str) -> RecordedBuild | None:
     return None
 
 
-def before_build(task: str, seed: int, steps: int | None, reduced_budget: bool) -> str | None:
+def before_build(
+    task: str, seed: int, steps: int | None, reduced_budget: bool, mode: BuildMode = "native"
+) -> str | None:
     """One line for ``data build`` to print before it starts when its result cannot be the
     recorded dataset because a data-changing package differs; None when it can (or when
     nothing is recorded for these arguments)."""
-    build = recorded_build(task, seed, steps)
+    build = recorded_build(task, seed, steps, mode)
     if build is None or reduced_budget:
         return None
     diff = differing(installed_versions(), build)
@@ -240,12 +259,25 @@ def after_build(
     reduced_budget: bool,
     content_hash: str,
     versions: Mapping[str, str],
+    mode: BuildMode = "native",
 ) -> str | None:
     """One line for ``data build`` to print after building: the result is or is not the
     recorded dataset, and why not. None when nothing is recorded for these arguments."""
-    build = recorded_build(task, seed, steps)
-    if build is None or reduced_budget:
+    if reduced_budget:
         return None
+    build = recorded_build(task, seed, steps, mode)
+    if build is None:
+        other = next(
+            (b for m in ("native", "portable") if (b := recorded_build(task, seed, steps, m))),
+            None,
+        )
+        if other is None:
+            return None
+        return (
+            f"note: no hash of a {mode} build of {task} is recorded yet; the recorded one "
+            f"(sha256 {other.content_hash[:12]}…, {other.source}) was made in the "
+            f"{' / '.join(other.modes)} mode, so other bytes are expected (docs/datasets.md)"
+        )
     if content_hash == build.content_hash:
         return f"sha256 matches the recorded {task} ({build.source})"
     diff = differing(versions, build)
