@@ -74,6 +74,15 @@ RECORDED_BUILDS: tuple[RecordedBuild, ...] = (
         _HOPPER,
     ),
     RecordedBuild(
+        "hopper-medium-replay",
+        0,
+        122_880,
+        "e6857e080bdc6ff173ac756df2c157f54f2e3c28a2ec86d5a5d1643291890799",
+        PORTABLE,
+        # built in the portable mode on an AMD EPYC host, 2026-12-21
+        modes=("portable",),
+    ),
+    RecordedBuild(
         "hopper-short-replay",
         0,
         163_840,
