@@ -21,13 +21,9 @@ import time
 import numpy as np
 
 import doctor_rl
-from benchmarks.diagnostics.common import play_double_check, write_run_result
+from benchmarks.diagnostics.common import floats, play_double_check, write_run_result
 from doctor_rl.double_check import DoubleCheckConfig
 from doctor_rl.experiments import controls  # noqa: F401  (registers the "shifted" windows)
-
-
-def _floats(text: str) -> list[float]:
-    return [float(v) for v in text.split(",") if v.strip()]
 
 
 def main() -> None:
@@ -43,9 +39,9 @@ def main() -> None:
     agent = doctor_rl.load(args.run)
     best = agent.normalization.dataset_return_max
     rows = []
-    for fraction in _floats(args.fractions):
+    for fraction in floats(args.fractions):
         for history in ("current", "shifted"):
-            for factor in _floats(args.targets):
+            for factor in floats(args.targets):
                 check = DoubleCheckConfig(
                     num_candidates=args.num_candidates,
                     return_window_fraction=fraction,

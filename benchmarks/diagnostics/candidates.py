@@ -36,6 +36,7 @@ from typing import Any
 import numpy as np
 
 import doctor_rl
+from benchmarks.diagnostics.common import floats
 from benchmarks.diagnostics.value_ranking import set_history
 from benchmarks.paths import command_line
 from doctor_rl.double_check import DoubleCheckConfig
@@ -44,10 +45,6 @@ from doctor_rl.experiments import controls  # noqa: F401  (registers the "shifte
 from doctor_rl.files import write_json
 from doctor_rl.provenance import code_version
 from doctor_rl.stats import spearman
-
-
-def _floats(text: str) -> list[float]:
-    return [float(v) for v in text.split(",") if v.strip()]
 
 
 def branch(
@@ -167,9 +164,9 @@ def main() -> None:
         sys.exit("candidates: needs a MuJoCo locomotion task (its state is restored)")
     best = agent.normalization.dataset_return_max
     settings = []
-    for fraction in _floats(args.fractions):
+    for fraction in floats(args.fractions):
         for history in args.histories.split(","):
-            for factor in _floats(args.targets):
+            for factor in floats(args.targets):
                 check = DoubleCheckConfig(
                     num_candidates=args.num_candidates,
                     return_window_fraction=fraction,

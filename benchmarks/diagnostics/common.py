@@ -18,6 +18,11 @@ from doctor_rl.files import write_json
 from doctor_rl.provenance import code_version
 
 
+def floats(text: str) -> list[float]:
+    """A comma-separated list of numbers (a script's option)."""
+    return [float(v) for v in text.split(",") if v.strip()]
+
+
 def play_double_check(
     agent: Any,
     target: float,
