@@ -445,14 +445,15 @@ def test_the_split_backward_gives_the_gradient_of_the_sum(
     assert 0.0 < logged["td_share_grad"] < 1.0
 
 
-def test_the_td_term_shapes_the_transformer_in_reward_units(
+def test_the_td_term_shapes_the_transformer_in_return_std_units(
     tiny_maze: EpisodeDataset, tmp_path: Path
 ) -> None:
     """METHOD.md §4 item 4. In return-scale units (0.3) the TD term is a vanishing part of
-    the loss and of the transformer's gradient; in the default reward units it is a real
-    part of both. Both shares are logged in metrics.csv."""
+    the loss and of the transformer's gradient; in the default units (standard deviations
+    of the return-to-go) a real part of the gradient (tiny maze, 20 steps: 0.8% against
+    18%). Both shares are logged in metrics.csv."""
     shares = {}
-    for unit in ("none", "reward"):
+    for unit in ("none", "return_std"):
         trainer = _trainer(
             tiny_maze, tmp_path / unit, td_normalization=unit, td_weight=1.0, steps=20
         )
@@ -464,10 +465,13 @@ def test_the_td_term_shapes_the_transformer_in_reward_units(
             key: float(np.mean([float(row[key]) for row in rows]))
             for key in ("td_share_loss", "td_share_grad")
         }
-    assert preset("tiny").td_normalization == "reward"
+    assert preset("tiny").td_normalization == "return_std"
     assert shares["none"]["td_share_loss"] < 0.01 and shares["none"]["td_share_grad"] < 0.05
-    assert shares["reward"]["td_share_loss"] > 0.1 and shares["reward"]["td_share_grad"] > 0.1
-    with pytest.raises(ValueError, match="td_normalization must be one of none, reward"):
+    assert shares["return_std"]["td_share_loss"] > 0.01
+    assert shares["return_std"]["td_share_grad"] > 0.1
+    with pytest.raises(
+        ValueError, match="td_normalization must be one of none, return_std, reward"
+    ):
         preset("tiny", td_normalization="returns")
     with pytest.raises(ValueError, match="td_weight must be finite"):
         preset("tiny", td_weight=float("nan"))

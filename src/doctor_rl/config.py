@@ -24,7 +24,7 @@ ValueEnd = Literal["episode", "termination"]
 ReconLoss = Literal["all", "masked"]
 Attention = Literal["bidirectional", "causal"]
 ReturnToken = Literal["return_to_go", "average"]
-TDNormalization = Literal["none", "reward"]
+TDNormalization = Literal["none", "return_std", "reward"]
 
 # Fields older versions wrote to config.json, with why they went (a clear refusal on load).
 RETIRED_FIELDS = {
@@ -146,11 +146,12 @@ class TrainConfig:
     discount: float = 1.0
     expectile: float | None = None  # ν of Eq. 5; None: paper per family (0.7 / 0.9 / 0.8)
     # The unit of the TD loss in Eq. 6: "none" (returns and rewards divided by the data's
-    # best return: a step's reward is ≈ 0.001 of it, and the TD term ≈ 1e-4 of the
-    # reconstruction's, 0.3's setting) or "reward" (divided again by the data's mean
-    # squared scaled reward, so at initialisation the TD term is ≈ 1 like the
-    # reconstruction's). Chosen by measurement with td_weight (docs/method.md, "The TD scale").
-    td_normalization: TDNormalization = "reward"
+    # best return, 0.3's unit: the TD term is ≈ 1e-3 of the reconstruction's), "return_std"
+    # (divided again by the variance of the scaled return-to-go: TD errors in standard
+    # deviations of the return-to-go, as the states are z-scored) or "reward" (by the
+    # mean squared scaled reward). Chosen by measurement with td_weight
+    # (docs/method.md, "The TD scale").
+    td_normalization: TDNormalization = "return_std"
     td_weight: float = 1.0  # weight of the TD loss in Eq. 6, in td_normalization's unit
     target_ema: float = 0.005  # Polyak rate of the EMA target used for the bootstrap
     value_design: ValueDesign = "causal"  # see doctor_rl.value (METHOD.md §4)

@@ -55,6 +55,11 @@ class Normalization:
     # Mean square of the scaled per-step rewards ``(r / return_scale)²`` over the data: the
     # unit of the TD loss under ``td_normalization = "reward"`` (None: a run from before 0.4).
     reward_mean_square: float | None = None
+    # Variance of the scaled return-to-go ``R_t / return_scale`` over the data's steps (in
+    # the run's discount): the unit of the TD loss under ``td_normalization =
+    # "return_std"``, whose TD errors are then in standard deviations of the return-to-go,
+    # as the states are z-scored (None: a run from before 0.4).
+    return_variance: float | None = None
 
     @classmethod
     def from_dataset(
@@ -77,21 +82,24 @@ class Normalization:
             return_token_max=float(tokens.max()),
             return_token_horizon=token_horizon,
             reward_mean_square=float(np.mean(np.square(dataset.rewards / scale))),
+            return_variance=float(np.var(dataset.returns_to_go(discount) / scale)),
         )
 
     def td_loss_unit(self, normalization: str) -> float:
         """What the TD loss is divided by (``TrainConfig.td_normalization``): 1 for
-        ``"none"`` (return-scale units), the mean squared scaled reward for ``"reward"``,
-        so that q ≈ 0 at initialisation gives a TD loss ≈ 1 whatever the task's reward
-        scale (docs/method.md, "The TD scale")."""
+        ``"none"`` (return-scale units), the variance of the scaled return-to-go for
+        ``"return_std"``, the mean squared scaled reward for ``"reward"``
+        (docs/method.md, "The TD scale")."""
         if normalization == "none":
             return 1.0
-        if self.reward_mean_square is None:
+        field = {"return_std": "return_variance", "reward": "reward_mean_square"}[normalization]
+        value = getattr(self, field)
+        if value is None:
             raise ValueError(
-                "normalization.json has no reward_mean_square (a run from before 0.4): "
+                f"normalization.json has no {field} (a run from before 0.4): "
                 "train it with td_normalization 'none'"
             )
-        return max(self.reward_mean_square, 1e-12)
+        return max(float(value), 1e-12)
 
     def __post_init__(self) -> None:
         if len(self.state_mean) != len(self.state_std):
@@ -107,9 +115,10 @@ class Normalization:
                 f"return_scale must be finite and positive (returns are divided by it), "
                 f"got {self.return_scale!r}"
             )
-        rms = self.reward_mean_square
-        if rms is not None and not (math.isfinite(rms) and rms >= 0):
-            raise ValueError(f"reward_mean_square must be finite and ≥ 0, got {rms!r}")
+        for name in ("reward_mean_square", "return_variance"):
+            value = getattr(self, name)
+            if value is not None and not (math.isfinite(value) and value >= 0):
+                raise ValueError(f"{name} must be finite and ≥ 0, got {value!r}")
         if self.max_timestep < 0:
             raise ValueError(f"max_timestep must be at least 0, got {self.max_timestep}")
         low, high = self.return_token_min, self.return_token_max
