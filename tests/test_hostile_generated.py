@@ -34,6 +34,7 @@ from doctor_rl.cli import app
 from doctor_rl.config import ModelConfig, TrainConfig
 from doctor_rl.data.dataset import EpisodeDataset
 from doctor_rl.data.loaders import load_hdf5, save_hdf5
+from doctor_rl.data.normalization import Normalization
 from doctor_rl.data.validate import DatasetError
 from doctor_rl.methods import preset
 from doctor_rl.records import RecordError
@@ -211,19 +212,20 @@ def _damage_run(rng: np.random.Generator, run: Path) -> str:
             ]
         )
     )
-    records: dict[str, tuple[Path, type | None]] = {
+    records: dict[str, tuple[Path, type]] = {
         "config": (run / "config.json", TrainConfig),
-        "normalization": (run / "normalization.json", None),
+        "normalization": (run / "normalization.json", Normalization),
     }
     if family == "json field of the wrong type":
         name = str(rng.choice(sorted(records)))
         path, cls = records[name]
         payload = json.loads(path.read_text())
         field = str(rng.choice(sorted(payload)))
-        kind = typing.get_type_hints(cls)[field] if cls is not None else float
-        if cls is None and field in ("state_mean", "state_std"):
+        # each field's own annotation (an optional statistic may be null, a float not)
+        kind = typing.get_type_hints(cls)[field]
+        if name == "normalization" and field in ("state_mean", "state_std"):
             payload[field] = ["x"] * len(payload[field])
-        elif cls is None and field == "max_timestep":
+        elif name == "normalization" and field == "max_timestep":
             payload[field] = "late"
         elif field == "model":
             payload[field] = "a model"
