@@ -92,6 +92,16 @@ RECORDED_BUILDS: tuple[RecordedBuild, ...] = (
         "docs/results/datasets/build_hashes_check_short_replay.json",
     ),
     RecordedBuild(
+        "hopper-short-replay",
+        0,
+        163_840,
+        "c6a3f8329bf128a8ca47a459eb2c1c3f0ee5e39c9a23f0cbcb52478857d109e3",
+        PORTABLE,
+        # the main job's data, built by the README command from a fresh clone in the
+        # portable mode on an AMD EPYC host, 2026-12-21
+        modes=("portable",),
+    ),
+    RecordedBuild(
         "hopper-medium",
         0,
         1_000_000,
