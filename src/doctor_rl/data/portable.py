@@ -62,8 +62,10 @@ def in_portable_process() -> bool:
 
 def current_mode() -> dict[str, Any]:
     """The mode this process builds in, with what the libraries report they run: recorded
-    in a build's metadata and a behaviour folder. Refuses a process that carries the
-    marker but not every pinned setting (a hand-made environment)."""
+    in a build's metadata and a behaviour folder. In a portable process it also sets
+    torch to one thread (torch has no environment variable for that), so the build that
+    asks is pinned whatever its caller set. Refuses a process that carries the marker but
+    not every pinned setting (a hand-made environment)."""
     import numpy as np
     import torch
 
