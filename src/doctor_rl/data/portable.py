@@ -63,8 +63,8 @@ def in_portable_process() -> bool:
 def current_mode() -> dict[str, Any]:
     """The mode this process builds in, with what the libraries report they run: recorded
     in a build's metadata and a behaviour folder. In a portable process it also sets
-    torch to one thread (torch has no environment variable for that), so the build that
-    asks is pinned whatever its caller set. Refuses a process that carries the marker but
+    torch to one thread (``OMP_NUM_THREADS=1`` already makes that torch's default; this
+    holds it should anything in the child have changed it). Refuses a process that carries the marker but
     not every pinned setting (a hand-made environment)."""
     import numpy as np
     import torch
