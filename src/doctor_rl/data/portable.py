@@ -64,8 +64,8 @@ def current_mode() -> dict[str, Any]:
     """The mode this process builds in, with what the libraries report they run: recorded
     in a build's metadata and a behaviour folder. In a portable process it also sets
     torch to one thread (``OMP_NUM_THREADS=1`` already makes that torch's default; this
-    holds it should anything in the child have changed it). Refuses a process that carries the marker but
-    not every pinned setting (a hand-made environment)."""
+    holds it should anything in the child have changed it). Refuses a process that
+    carries the marker but not every pinned setting (a hand-made environment)."""
     import numpy as np
     import torch
 
@@ -104,7 +104,8 @@ def mode_name(record: dict[str, Any] | None) -> BuildMode:
 def build_in_child(arguments: dict[str, Any]) -> None:
     """Run :func:`doctor_rl.data.build.build_dataset` with ``arguments`` (JSON-able
     keywords) in a pinned child process; its progress goes to this process's stderr.
-    Raises ``RuntimeError`` with the child's last line when it fails."""
+    When it fails, raises the child's error again here, as the same type where it is
+    one of ``_RAISED`` (else ``RuntimeError``), with the child's message."""
     env = {**os.environ, **portable_environment()}
     done = subprocess.run(
         [sys.executable, "-m", "doctor_rl.data.portable", json.dumps(arguments)],
