@@ -50,7 +50,7 @@ class WindowSampler:
         self._lengths = dataset.episode_lengths
         self._ends = dataset.episode_starts[1:]  # episode i holds steps [ends[i−1], ends[i])
         # Step index inside its episode: the absolute timestep token (DT-style).
-        self._timesteps = dataset.timesteps
+        self._timesteps = dataset.timesteps.astype(np.int64)
         self.rng = rng if rng is not None else np.random.default_rng(seed)
 
     def sample(self, batch_size: int) -> Batch:
@@ -61,38 +61,31 @@ class WindowSampler:
         lengths = self._lengths[episodes]
         last_start = lengths - 1 if self.partial_windows else np.maximum(lengths - k, 0)
         offsets = (self.rng.random(batch_size) * (last_start + 1)).astype(np.int64)
-        position = offsets[:, None] + np.arange(k)[None, :]  # (B, K) step inside the episode
-        mask = position < lengths[:, None]
+        # The window's K steps and the step after it (its successor in the episode, if
+        # any): the window shifted by one step is ``window[1:] + next``, whose last
+        # position is the view the double check reads q from (doctor_rl.value).
+        position = offsets[:, None] + np.arange(k + 1)[None, :]  # step inside the episode
+        valid = position < lengths[:, None]
         index = self._starts[episodes][:, None] + np.minimum(position, lengths[:, None] - 1)
+        mask, here = np.ascontiguousarray(valid[:, :k]), index[:, :k]
         batch: Batch = {
-            "observations": ds.observations[index],
-            "actions": ds.actions[index],
-            "rewards": ds.rewards[index],
-            "returns_to_go": self.returns_to_go[index],
-            "terminations": ds.terminations[index] & mask,
-            "episode_ends": (ds.terminations[index] | ds.truncations[index]) & mask,
-            "timesteps": self._timesteps[index].astype(np.int64),
+            "terminations": ds.terminations[here] & mask,
+            "episode_ends": (ds.terminations[here] | ds.truncations[here]) & mask,
+            "rewards": np.where(mask, ds.rewards[here], 0).astype(ds.rewards.dtype),
             "mask": mask,
+            "next_mask": np.ascontiguousarray(valid[:, k]),
             "episode_index": episodes.astype(np.int64),
         }
-        invalid = ~mask
-        for key in ("observations", "actions", "rewards", "returns_to_go", "timesteps"):
-            batch[key][invalid] = 0
-        # The step after the window (its successor in the episode, if any): the window
-        # shifted by one step is ``window[1:] + next``, whose last position is the view
-        # the double check reads q from (doctor_rl.value: the bootstrap of every position).
-        after = offsets + k
-        has_next = after < lengths
-        next_index = self._starts[episodes] + np.minimum(after, lengths - 1)
-        batch |= {
-            "next_observations": ds.observations[next_index],
-            "next_actions": ds.actions[next_index],
-            "next_returns_to_go": self.returns_to_go[next_index],
-            "next_timesteps": self._timesteps[next_index].astype(np.int64),
-            "next_mask": has_next,
-        }
-        for key in ("next_observations", "next_actions", "next_returns_to_go", "next_timesteps"):
-            batch[key][~has_next] = 0
+        for key, values in (
+            ("observations", ds.observations),
+            ("actions", ds.actions),
+            ("returns_to_go", self.returns_to_go),
+            ("timesteps", self._timesteps),
+        ):
+            taken = values[index]
+            taken[~valid] = 0
+            batch[key] = np.ascontiguousarray(taken[:, :k])
+            batch[f"next_{key}"] = np.ascontiguousarray(taken[:, k])
         return batch
 
     def state_dict(self) -> dict[str, Any]:
