@@ -69,26 +69,25 @@ def batch_to_tensors(
         host = torch.from_numpy(batch[key])
         return (host.pin_memory() if pinned else host).to(device, non_blocking=True)
 
-    mask = tensor("mask")
-    tensors = {
-        "states": norm.states(tensor("observations")) * mask.unsqueeze(-1),
-        "actions": tensor("actions"),
-        "returns_to_go": tensor("returns_to_go") / norm.return_scale,
+    def steps(prefix: str) -> dict[str, torch.Tensor]:
+        """The model's inputs of the window (``prefix`` "") or of the step after it
+        ("next_", data.sampler: the TD bootstrap's), zeroed where not valid."""
+        mask = tensor(f"{prefix}mask")
+        return {
+            f"{prefix}states": norm.states(tensor(f"{prefix}observations")) * mask.unsqueeze(-1),
+            f"{prefix}actions": tensor(f"{prefix}actions"),
+            f"{prefix}returns_to_go": tensor(f"{prefix}returns_to_go") / norm.return_scale,
+            f"{prefix}timesteps": tensor(f"{prefix}timesteps"),
+            f"{prefix}mask": mask,
+        }
+
+    tensors = steps("") | {
         "rewards": tensor("rewards") / norm.return_scale,
         "terminations": tensor("terminations"),
         "episode_ends": tensor("episode_ends"),
-        "timesteps": tensor("timesteps"),
-        "mask": mask,
     }
-    if "next_mask" in batch:  # the step after the window (data.sampler): the TD bootstrap's
-        next_mask = tensor("next_mask")
-        tensors |= {
-            "next_states": norm.states(tensor("next_observations")) * next_mask.unsqueeze(-1),
-            "next_actions": tensor("next_actions"),
-            "next_returns_to_go": tensor("next_returns_to_go") / norm.return_scale,
-            "next_timesteps": tensor("next_timesteps"),
-            "next_mask": next_mask,
-        }
+    if "next_mask" in batch:
+        tensors |= steps("next_")
     return tensors
 
 
