@@ -16,7 +16,7 @@ from __future__ import annotations
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 
-from doctor_rl.data.portable import BuildMode
+from doctor_rl.data.portable import BUILD_MODES, BuildMode
 from doctor_rl.provenance import host_cpu, versions_of
 from doctor_rl.tasks import TASKS
 
@@ -287,7 +287,7 @@ def after_build(
     build = recorded_build(task, seed, steps, mode)
     if build is None:
         other = next(
-            (b for m in ("native", "portable") if (b := recorded_build(task, seed, steps, m))),
+            (b for m in BUILD_MODES if (b := recorded_build(task, seed, steps, m))),
             None,
         )
         if other is None:
