@@ -37,12 +37,11 @@ import torch
 from benchmarks.paths import command_line
 from doctor_rl.data.dataset import EpisodeDataset
 from doctor_rl.data.loaders import load
-from doctor_rl.doctor import Doctor
+from doctor_rl.doctor import Doctor, value_errors
 from doctor_rl.double_check import DoubleCheckConfig
 from doctor_rl.files import write_json, write_text_atomic
 from doctor_rl.methods import preset
 from doctor_rl.provenance import code_version
-from doctor_rl.stats import spearman
 from doctor_rl.train import Trainer
 
 HELD_OUT_FRACTION = 0.1
@@ -84,13 +83,7 @@ def acting_position_check(
         taken = torch.from_numpy(data.actions[index[part]].astype(np.float32))
         q[part] = doctor.value_head.q(picked, taken).double().numpy() * norm.return_scale
     realised = data.returns_to_go(discount).astype(np.float64)
-    span = max(norm.dataset_return_max - norm.dataset_return_min, 1e-9)
-    return {
-        "spearman": spearman(q, realised),
-        "mean_abs_error_over_range": float(np.abs(q - realised).mean() / span),
-        "mean_q_minus_return": float((q - realised).mean()),
-        "steps": int(data.num_steps),
-    }
+    return value_errors(q, realised, norm) | {"steps": int(data.num_steps)}
 
 
 def shares(run: Path) -> dict[str, float]:

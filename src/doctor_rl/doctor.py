@@ -226,17 +226,25 @@ def value_calibration(
     value head (for ``paper``, q sees R itself, so it is not reported)."""
     if doctor.design == "paper":
         return {}
-    from doctor_rl.stats import spearman
-
     latents = doctor.value_inputs(None, batch["states"], batch["actions"], batch["timesteps"])
     q = doctor.value_head.q(latents, batch["actions"]).float()
     valid = batch["mask"]
     q_values = (q[valid] * norm.return_scale).cpu().numpy().astype(np.float64)
     returns = (batch["returns_to_go"][valid] * norm.return_scale).cpu().numpy().astype(np.float64)
+    return value_errors(q_values, returns, norm) | {"steps": float(valid.sum())}
+
+
+def value_errors(
+    q_values: np.ndarray, returns: np.ndarray, norm: Normalization
+) -> dict[str, float]:
+    """How q (return units) compares with the realised returns of the same steps:
+    Spearman's ρ, the mean of q − R, and the mean |q − R| divided by the dataset's
+    return range."""
+    from doctor_rl.stats import spearman
+
     span = max(norm.dataset_return_max - norm.dataset_return_min, 1e-9)
     return {
         "spearman": spearman(q_values, returns),
         "mean_q_minus_return": float((q_values - returns).mean()),
         "mean_abs_error_over_range": float(np.abs(q_values - returns).mean() / span),
-        "steps": float(valid.sum()),
     }
