@@ -197,17 +197,19 @@ def test_ema_target_runs_in_eval_mode(tiny_maze: EpisodeDataset, tmp_path: Path)
     torch.testing.assert_close(first, second, rtol=0, atol=0)
 
 
+@pytest.mark.parametrize("td_steps", [1, 6])
 def test_q_is_trained_at_the_position_the_double_check_reads(
-    tiny_maze: EpisodeDataset, tmp_path: Path
+    tiny_maze: EpisodeDataset, tmp_path: Path, td_steps: int
 ) -> None:
     """The double check reads q at the window's last position. In a training batch,
     every window whose episode goes on after it gets a TD gradient there (before 0.4 only
-    windows that ended their episode did, with the bare reward as target)."""
-    trainer = _trainer(tiny_maze, tmp_path / "run", batch_size=64)
+    windows that ended their episode did, with the bare reward as target), for a one-step
+    and an n-step target."""
+    trainer = _trainer(tiny_maze, tmp_path / "run", batch_size=64, td_steps=td_steps)
     model = trainer.model
     assert isinstance(model, Doctor) and trainer.target is not None
     batch = batch_to_tensors(trainer.sampler.sample(64), trainer.normalization)
-    goes_on = batch["next_mask"] & ~batch["episode_ends"][:, -1]
+    goes_on = batch["next_mask"][:, -1] & ~batch["episode_ends"][:, -1]
     assert goes_on.sum() >= 32
     seen: list[torch.Tensor] = []
     hook = model.value_head.q1.register_forward_hook(lambda m, args, out: seen.append(args[0]))
@@ -217,6 +219,32 @@ def test_q_is_trained_at_the_position_the_double_check_reads(
     (grad,) = torch.autograd.grad(losses["td"], seen[0])  # q's input, (B, K, width + act)
     last = grad[:, -1].abs().sum(-1)
     assert bool((last[goes_on] > 0).all())
+
+
+def test_a_td_chain_past_every_episode_is_the_monte_carlo_return(
+    tiny_maze: EpisodeDataset, tmp_path: Path
+) -> None:
+    """With ``td_steps`` ≥ the longest episode, every target is the data's return-to-go:
+    the TD loss does not move with the EMA target's value head and equals the expectile
+    loss of q against the scaled return-to-go. With one step it does move."""
+    longest = int(tiny_maze.episode_lengths.max())
+    for steps, moves in ((longest, False), (1, True)):
+        trainer = _trainer(tiny_maze, tmp_path / f"n{steps}", batch_size=32, td_steps=steps)
+        assert trainer.target is not None
+        batch = batch_to_tensors(trainer.sampler.sample(32), trainer.normalization)
+        config, target = trainer.config, trainer.target
+        trainer.model.eval()  # no dropout: the two losses differ only by the target
+        visible = torch.from_numpy(inference_view(trainer.context, 2))
+        if steps == longest:
+            mask = batch["mask"]
+            assert batch["ahead_episode_ends"][mask].all()
+            torch.testing.assert_close(batch["ahead_rewards"][mask], batch["returns_to_go"][mask])
+        before = joint_loss(trainer.model, target, batch, visible, config, 0.7)["td"]
+        with torch.no_grad():
+            for parameter in target.value_head.parameters():
+                parameter.add_(1.0)
+        after = joint_loss(trainer.model, target, batch, visible, config, 0.7)["td"]
+        assert bool(before != after) is moves
 
 
 @pytest.mark.parametrize("recon_loss", ["all", "masked"])

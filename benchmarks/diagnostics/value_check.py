@@ -5,7 +5,8 @@ double check reads it? And how much does the TD term weigh in training?
         [--cells none:1,reward:0.1,reward:1] [--steps 5000] [--seed 0]
         [--runs /work/runs/value_check] [--out docs/results/diagnostics/value_check]
 
-METHOD.md §4 items 3–4. Each cell (``td_normalization:td_weight``) trains Doctor at the
+METHOD.md §4 items 3–4. Each cell (``td_normalization:td_weight``, then optionally
+``:td_steps=N`` and ``:expectile=X``, e.g. ``return_std:1:td_steps=1000``) trains Doctor at the
 ``cpu`` preset on the task's data less a held-out tenth of its episodes (a seeded draw,
 recorded), then measures:
 
@@ -98,11 +99,40 @@ def shares(run: Path) -> dict[str, float]:
     }
 
 
+CELL_EXTRAS = {"td_steps": int, "expectile": float}
+
+
+def parse_cell(cell: str) -> tuple[str, str, dict[str, Any]]:
+    """``unit:weight[:key=value …]`` → (unit, weight, {key: value}) for the keys of
+    CELL_EXTRAS; anything else is refused, naming the cell and the allowed keys."""
+    parts = cell.split(":")
+    if len(parts) < 2:
+        raise SystemExit(
+            f"error: --cells {cell!r}: expected td_normalization:td_weight[:key=value]"
+        )
+    unit, weight, *rest = parts
+    extras: dict[str, Any] = {}
+    for item in rest:
+        key, _, value = item.partition("=")
+        if key not in CELL_EXTRAS or not value:
+            raise SystemExit(
+                f"error: --cells {cell!r}: {item!r} is not key=value with a key of "
+                f"{sorted(CELL_EXTRAS)}"
+            )
+        extras[key] = CELL_EXTRAS[key](value)
+    return unit, weight, extras
+
+
+def cell_name(cell: str) -> str:
+    """The cell as a file-name part: ``return_std:1:td_steps=20`` → ``return_std-1-td_steps20``."""
+    return cell.replace(":", "-").replace("=", "")
+
+
 def run_cell(args: argparse.Namespace, dataset: EpisodeDataset, cell: str) -> dict[str, Any]:
     from doctor_rl.agent import Agent
     from doctor_rl.evaluate import evaluate
 
-    unit, weight = cell.split(":")
+    unit, weight, extras = parse_cell(cell)
     config = preset(
         "cpu",
         args.task,
@@ -112,6 +142,7 @@ def run_cell(args: argparse.Namespace, dataset: EpisodeDataset, cell: str) -> di
         td_normalization=unit,
         td_weight=float(weight),
         threads=1,
+        **extras,
     )
     train, held, held_index = split(dataset)
     run = Path(args.runs) / args.task / f"{cell}_{args.steps}_s{args.seed}"
@@ -156,8 +187,10 @@ def table(out: Path, task: str) -> None:
     for path in sorted(out.glob(f"{task}_*.json")):
         r = json.loads(path.read_text())
         a, t, s = r["acting_position"], r["training"], r["score"]
+        c = r["config"]
         rows.append(
-            f"| {r['cell']} | {r['config']['steps']} | {r['seed']} | {a['spearman']:.3f} | "
+            f"| {r['cell']} | {c.get('td_steps', 1)} | {c['expectile'] or 'family'} | "
+            f"{c['steps']} | {r['seed']} | {a['spearman']:.3f} | "
             f"{a['mean_abs_error_over_range']:.3f} | {t['td_share_loss']:.3g} | "
             f"{t['td_share_grad']:.3g} | {t['recon_action']:.4f} | "
             f"{s['normalized_mean']:.1f} ± {s['normalized_std']:.1f} |"
@@ -166,9 +199,10 @@ def table(out: Path, task: str) -> None:
         f"# Value check and TD scale: {task}\n\n"
         "Made by `python -m benchmarks.diagnostics.value_check` (see its docstring; each "
         "row's JSON has its command, dataset hash, config and code version).\n\n"
-        "| td_normalization:td_weight | steps | seed | ρ(q, G) acting | mean abs(q − G) / range | "
-        "TD share of loss | TD share of gradient | action recon | score |\n"
-        "|---|---|---|---|---|---|---|---|---|\n"
+        "| cell | td_steps | expectile | steps | seed | ρ(q, G) acting | "
+        "mean abs(q − G) / range | TD share of loss | TD share of gradient | action recon | "
+        "score |\n"
+        "|---|---|---|---|---|---|---|---|---|---|---|\n"
     )
     write_text_atomic(out / f"value_check_{task}.md", head + "\n".join(rows) + "\n")
 
@@ -186,8 +220,11 @@ def main() -> None:
     out.mkdir(parents=True, exist_ok=True)
     torch.set_num_threads(1)
     dataset = load(args.task)
-    for cell in args.cells.split(","):
-        path = out / f"{args.task}_{cell.replace(':', '-')}_{args.steps}_s{args.seed}.json"
+    cells = args.cells.split(",")
+    for cell in cells:
+        parse_cell(cell)  # every cell checked before the first trains
+    for cell in cells:
+        path = out / f"{args.task}_{cell_name(cell)}_{args.steps}_s{args.seed}.json"
         if path.is_file():
             print(f"{path}: done already", flush=True)
             continue

@@ -163,8 +163,9 @@ class TrainConfig:
     # Lower-bound the TD target by the data's return-to-go (Monte-Carlo floor, as in
     # MCAC, Wilcox et al. 2022): anchors q to returns the data shows are reachable.
     value_mc_floor: bool = False
-    # n of the n-step TD target inside the window (1: Eq. 5 as written; the released
-    # code uses n-step targets): longer chains carry the return further per update.
+    # n of the n-step TD target (1: Eq. 5 as written): the data's rewards of n steps,
+    # then the EMA target's q at the K-step view n steps later (doctor_rl.value); longer
+    # chains carry the return further per update, n ≥ the episode length is Monte Carlo.
     td_steps: int = 1
     # Share of each modality's tokens KEPT visible before AUTO_MASK cuts the future, one
     # drawn per modality and batch (paper D.1, "similar to Wu et al. 2023a"; 1.0 keeps all).

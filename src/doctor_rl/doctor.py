@@ -15,7 +15,7 @@ from torch import Tensor, nn
 from doctor_rl.config import ModelConfig, TrainConfig, ValueDesign
 from doctor_rl.data.normalization import Normalization
 from doctor_rl.model import MaskedTrajectoryModel, fed_return_tokens, inference_view
-from doctor_rl.value import ValueHead, td_loss
+from doctor_rl.value import ValueHead, td_loss, td_pairs
 
 
 class Doctor(nn.Module):
@@ -103,16 +103,11 @@ def _weighted_recon(losses: dict[str, Tensor], config: TrainConfig) -> Tensor:
 
 
 def shifted_window(batch: dict[str, Tensor]) -> tuple[Tensor, Tensor, Tensor, Tensor]:
-    """(returns, states, actions, timesteps) of each window shifted by one step: its
-    steps 1 … K − 1 and the step after it (the sampler's ``next_*``; zeros where the
-    episode ends first). Its position j is position j's successor, and its last
-    position is the K-step view the double check reads q from."""
-
-    def shift(key: str) -> Tensor:
-        after = batch[f"next_{key}"]
-        return torch.cat([batch[key][:, 1:], after.unsqueeze(1).to(batch[key].dtype)], dim=1)
-
-    return tuple(shift(k) for k in ("returns_to_go", "states", "actions", "timesteps"))  # type: ignore[return-value]
+    """(returns, states, actions, timesteps) of each window shifted by n steps (the
+    sampler's ``next_*``, n = ``TrainConfig.td_steps``; zeros where the episode ends
+    first). Its position j is the step n after position j, and its last position the
+    K-step view the double check reads q from."""
+    return tuple(batch[f"next_{k}"] for k in ("returns_to_go", "states", "actions", "timesteps"))  # type: ignore[return-value]
 
 
 def joint_loss(
@@ -165,19 +160,20 @@ def joint_loss(
             if doctor.design == "iql"
             else None
         )
+    ends = "ahead_episode_ends" if config.value_end == "episode" else "ahead_terminations"
+    bootstrap, terminal = td_pairs(mask, batch["next_mask"], batch[ends])
     temporal = td_loss(
         doctor.value_head,
         target.value_head,
         latents,
         actions,
-        batch["rewards"],
-        mask,
-        batch["episode_ends"] if config.value_end == "episode" else batch["terminations"],
+        batch["ahead_rewards"],
+        bootstrap,
+        terminal,
         config.discount,
         expectile,
         next_target_latents=next_target_latents,
         next_actions=shifted[2],
-        next_mask=batch["next_mask"],
         target_latents=here,
         floor=returns if config.value_mc_floor else None,
         steps=config.td_steps,

@@ -70,8 +70,8 @@ def batch_to_tensors(
         return (host.pin_memory() if pinned else host).to(device, non_blocking=True)
 
     def steps(prefix: str) -> dict[str, torch.Tensor]:
-        """The model's inputs of the window (``prefix`` "") or of the step after it
-        ("next_", data.sampler: the TD bootstrap's), zeroed where not valid."""
+        """The model's inputs of the window (``prefix`` "") or of the window shifted by
+        n steps ("next_", data.sampler: the TD bootstrap's), zeroed where not valid."""
         mask = tensor(f"{prefix}mask")
         return {
             f"{prefix}states": norm.states(tensor(f"{prefix}observations")) * mask.unsqueeze(-1),
@@ -87,7 +87,11 @@ def batch_to_tensors(
         "episode_ends": tensor("episode_ends"),
     }
     if "next_mask" in batch:
-        tensors |= steps("next_")
+        tensors |= steps("next_") | {
+            "ahead_rewards": tensor("ahead_rewards") / norm.return_scale,
+            "ahead_terminations": tensor("ahead_terminations"),
+            "ahead_episode_ends": tensor("ahead_episode_ends"),
+        }
     return tensors
 
 
@@ -147,7 +151,11 @@ class Trainer:
         )
         torch.manual_seed(config.seed)
         self.sampler = WindowSampler(
-            dataset, self.context, seed=config.seed, return_discount=config.discount
+            dataset,
+            self.context,
+            seed=config.seed,
+            return_discount=config.discount,
+            lookahead=config.td_steps,
         )
         self.mask_rng = np.random.default_rng([config.seed, 1])
         self.method = get_method(config.method)
@@ -240,7 +248,12 @@ class Trainer:
         buffer grows after every episode)."""
         self.dataset = dataset
         self.sampler = WindowSampler(
-            dataset, self.context, seed=0, return_discount=self.config.discount, rng=rng
+            dataset,
+            self.context,
+            seed=0,
+            return_discount=self.config.discount,
+            rng=rng,
+            lookahead=self.config.td_steps,
         )
 
     # ------------------------------------------------------------------ one step

@@ -15,17 +15,19 @@ Three designs, chosen by ``TrainConfig.value_design``:
   value-pass latents (no TD gradient reaches the transformer): V by expectile
   regression on ``min(Q̄)``, Q by MSE on ``r + γ V(next)``.
 
-Eq. 5 is applied at every valid step of a window whose successor exists in the
-episode, the window's last position included (METHOD.md §4 item 3: that is where the
-double check reads q). The bootstrap of position j is the EMA target's value at
-position j of the window shifted by one step (the sampler draws the step after the
-window), so every position learns from a view of its own length, and the last one
-from exactly the K-step view acting uses. A terminal step's target is its reward; a
-step whose successor is not in the data (a truncated episode's last step, with
-``value_end="termination"``) has no target. With ``TrainConfig.td_steps = n > 1`` the
-target is the n-step return inside the window (as the released code does): the
-rewards of up to n steps, then the bootstrap; a chain cut short bootstraps from the
-value of the step where it stops.
+Eq. 5 is applied at every valid step of a window whose chain has a target, the
+window's last position included (METHOD.md §4 item 3: that is where the double check
+reads q). With ``TrainConfig.td_steps = n`` the target of position j is the data's
+discounted reward sum over steps j … j + n − 1 of its episode plus ``γ^n`` times the EMA
+target's value at position j of the window shifted by n steps (the sampler draws it), so
+every position learns from a view of its own length, and the last one from exactly the
+K-step view acting uses. n = 1 is Eq. 5 as written; a larger n carries the return n steps
+per target update instead of one (at γ = 1 over episodes of 1000 steps, one step per
+update does not reach the start of an episode within a training run). A chain that
+meets an episode end (``value_end="episode"``) or a termination (``"termination"``)
+before step j + n has the reward sum alone as its target (n ≥ the episode's length: the
+Monte-Carlo return); a chain that leaves the data otherwise (a truncated episode with
+``value_end="termination"``) has no target.
 """
 
 from __future__ import annotations
@@ -80,72 +82,31 @@ class ValueHead(nn.Module):
         return self.v(latent.detach()).squeeze(-1)  # type: ignore[no-any-return]
 
 
-def td_pairs(
-    mask: Tensor, terminations: Tensor, next_mask: Tensor | None = None
-) -> tuple[Tensor, Tensor]:
-    """Which steps get a TD target: (bootstrapped from t+1, terminal) masks, (B, K).
-    ``next_mask`` (B,): the step after the window exists; then the last position is
-    bootstrapped too (None: it is not, as for a window with nothing after it)."""
-    successor = torch.zeros_like(mask)
-    successor[:, :-1] = mask[:, 1:]
-    if next_mask is not None:
-        successor[:, -1] = next_mask
-    bootstrap = mask & successor & ~terminations
-    terminal = mask & terminations
+def td_pairs(mask: Tensor, next_mask: Tensor, chain_ends: Tensor) -> tuple[Tensor, Tensor]:
+    """Which positions get a TD target, as (bootstrapped, terminal) masks (B, K): the
+    step n later exists (``next_mask``, the shifted window's validity) and no end lies
+    on the way, or an end lies on the way (``chain_ends``: the sampler's
+    ``ahead_episode_ends`` or ``ahead_terminations``)."""
+    bootstrap = mask & next_mask & ~chain_ends
+    terminal = mask & chain_ends
     return bootstrap, terminal
 
 
-def nstep_targets(
-    rewards: Tensor,
-    value: Tensor,
+def td_targets(
+    ahead_rewards: Tensor,
+    successor: Tensor,
     bootstrap: Tensor,
     terminal: Tensor,
     discount: float,
     steps: int,
 ) -> Tensor:
-    """n-step TD targets inside the window, (B, K); ``value`` is the EMA target's value
-    of every step: (B, K + 1), column j the value of the window's step j, column K that
-    of the step after the window (column 0 is never read), or (B, K) when no position
-    past the window is bootstrapped. From position t: add ``γ^m r_{t+m}`` for
-    m = 0 … n − 1, stop at a terminal step (no bootstrap), bootstrap
-    ``γ^(m+1) value_{t+m+1}`` after n steps or at the window's last position, and where
-    the chain reaches a step j without a target first (its successor is not in the
-    data) bootstrap from ``value_j`` in place of ``r_j`` onwards. Positions without a
-    target (neither ``bootstrap`` nor ``terminal``) get 0 and are masked out by the caller."""
+    """The n-step targets (B, K): ``ahead_rewards + γ^n · successor`` where bootstrapped,
+    ``ahead_rewards`` where the chain ends, 0 elsewhere (masked out by the caller)."""
     if steps < 1:
         raise ValueError(f"td_steps must be ≥ 1, got {steps}")
-    context = rewards.shape[1]
-    if value.shape[1] == context and bool(bootstrap[:, -1].any()):
-        raise ValueError(
-            "the window's last position is bootstrapped: value needs the step after "
-            f"the window (K + 1 = {context + 1} columns), got {context}"
-        )
-    index = torch.arange(context, device=rewards.device)
-
-    def ahead(x: Tensor, m: int) -> Tensor:
-        """``x`` at position t + m for every t, clamped to ``x``'s last column where
-        t + m is past it (never read: a chain stops at the window's end)."""
-        return x[:, torch.clamp(index + m, max=x.shape[1] - 1)]
-
-    target = torch.zeros_like(rewards)
-    zero = torch.zeros_like(rewards)
-    acc = zero
-    scale = torch.ones((), dtype=rewards.dtype, device=rewards.device)
-    alive = bootstrap | terminal
-    # One pass per chain step m, every start position t at once: position j = t + m.
-    for m in range(min(steps, context)):
-        reward, ends_here = ahead(rewards, m), ahead(terminal, m)
-        goes_on_here = ahead(bootstrap, m)
-        last = (index + m + 1 >= context) | (m == steps - 1)
-        acc = acc + torch.where(alive, scale * reward, zero)
-        target = torch.where(alive & ends_here, acc, target)
-        goes_on = alive & goes_on_here
-        target = torch.where(goes_on & last, acc + scale * discount * ahead(value, m + 1), target)
-        cut = alive & ~ends_here & ~goes_on_here  # the window ends at j (m > 0)
-        target = torch.where(cut, acc - scale * reward + scale * ahead(value, m), target)
-        alive = goes_on & ~last
-        scale = scale * discount
-    return target
+    bootstrapped = ahead_rewards + discount**steps * successor
+    zero = torch.zeros_like(ahead_rewards)
+    return torch.where(bootstrap, bootstrapped, torch.where(terminal, ahead_rewards, zero))
 
 
 def td_loss(
@@ -153,28 +114,26 @@ def td_loss(
     target_head: ValueHead,
     latents: Tensor,
     actions: Tensor,
-    rewards: Tensor,
-    mask: Tensor,
-    terminations: Tensor,
+    ahead_rewards: Tensor,
+    bootstrap: Tensor,
+    terminal: Tensor,
     discount: float,
     expectile: float,
     *,
     next_target_latents: Tensor,
     next_actions: Tensor,
-    next_mask: Tensor,
     target_latents: Tensor | None = None,
     floor: Tensor | None = None,
     steps: int = 1,
 ) -> dict[str, Tensor]:
     """Eq. 5 over a batch of windows. ``latents`` (B, K, width) from the online model;
-    ``next_target_latents`` from the EMA target (no gradient) over the window shifted by
-    one step, whose actions are ``next_actions`` (B, K, act_dim) and whose last step
-    exists where ``next_mask`` (B,); ``target_latents``: the target over the window
-    itself (``iql`` only: its V regresses on the target's Q of the same step).
-    ``terminations`` marks the steps whose target is their reward alone; ``floor``
-    (B, K), if given, lower-bounds every target (the data's return-to-go: a Monte-Carlo
-    floor); ``steps`` is the n of the n-step target (1: Eq. 5 as written)."""
-    bootstrap, terminal = td_pairs(mask, terminations, next_mask)
+    ``ahead_rewards``, ``bootstrap``, ``terminal`` (B, K): each position's n-step reward
+    sum and which positions get a target (:func:`td_pairs`); ``next_target_latents``
+    from the EMA target (no gradient) over the window shifted by ``steps`` steps, whose
+    actions are ``next_actions`` (B, K, act_dim); ``target_latents``: the target over the
+    window itself (``iql`` only: its V regresses on the target's Q of the same step).
+    ``floor`` (B, K), if given, lower-bounds every target (the data's return-to-go: a
+    Monte-Carlo floor)."""
     used = bootstrap | terminal
     count = used.sum().clamp(min=1)
     zero = torch.zeros((), device=latents.device)
@@ -183,9 +142,9 @@ def td_loss(
             successor = target_head.state_value(next_target_latents)
         else:
             successor = target_head.q(next_target_latents, next_actions)
-        # column j + 1: the value of position j's successor (the shifted window's j)
-        value = torch.cat([torch.zeros_like(successor[:, :1]), successor], dim=1).float()
-        target = nstep_targets(rewards, value, bootstrap, terminal, discount, steps)
+        target = td_targets(
+            ahead_rewards.float(), successor.float(), bootstrap, terminal, discount, steps
+        )
         if floor is not None:
             target = torch.maximum(target, floor.float())
     if head.design == "iql":
