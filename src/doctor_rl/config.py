@@ -326,3 +326,29 @@ def apply_overrides(config: TrainConfig, overrides: dict[str, Any]) -> TrainConf
 
 
 PRESETS = ("paper", "cpu", "tiny")
+
+
+def resume_fixed(config: TrainConfig) -> dict[str, Any]:
+    """The settings a resumed run must share with the run it continues, by name
+    (``runtime.device``); the step budget and RESUME_MAY_CHANGE are left out."""
+    data = config.to_dict()
+    runtime = data.pop("runtime")
+    data.pop("steps")
+    data.update({f"runtime.{k}": v for k, v in runtime.items() if k not in RESUME_MAY_CHANGE})
+    return data
+
+
+def config_differences(
+    saved: TrainConfig, asked: TrainConfig, *, steps: bool = False, there: str = "there"
+) -> str:
+    """The fields of :func:`resume_fixed` in which ``saved`` and ``asked`` differ, as
+    ``"field: a <there>, b asked; …"`` (empty when none); ``steps``: the step budget
+    counts too (a finished benchmark cell's steps are its budget)."""
+    before, now = resume_fixed(saved), resume_fixed(asked)
+    if steps:
+        before["steps"], now["steps"] = saved.steps, asked.steps
+    return "; ".join(
+        f"{k}: {before.get(k)!r} {there}, {now.get(k)!r} asked"
+        for k in sorted(set(before) | set(now))
+        if before.get(k) != now.get(k)
+    )

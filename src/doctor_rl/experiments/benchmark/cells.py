@@ -11,7 +11,7 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, Literal
 
-from doctor_rl.config import TrainConfig
+from doctor_rl.config import TrainConfig, config_differences
 from doctor_rl.files import (
     held_elsewhere,
     locked,
@@ -153,7 +153,6 @@ def _check_cell_config(cell: Cell, finished: dict[str, Any], path: Path) -> None
     sweep with another --steps, --mask-ratios or --recon-weights into the same folder
     took its cells as done); a differing one is refused, naming the fields."""
     from doctor_rl.methods import METHODS
-    from doctor_rl.train import config_differences
 
     if cell.method not in METHODS:
         return
