@@ -478,12 +478,17 @@ def test_the_td_term_shapes_the_transformer_in_return_std_units(
 ) -> None:
     """METHOD.md §4 item 4. In return-scale units (0.3) the TD term is a vanishing part of
     the loss and of the transformer's gradient; in the default units (standard deviations
-    of the return-to-go) a real part of the gradient (tiny maze, 20 steps: 0.8% against
-    18%). Both shares are logged in metrics.csv."""
+    of the return-to-go) a real part of the gradient (tiny maze, 20 steps, with 0.3's
+    one-step target: 0.8% against 18%). Both shares are logged in metrics.csv."""
     shares = {}
     for unit in ("none", "return_std"):
         trainer = _trainer(
-            tiny_maze, tmp_path / unit, td_normalization=unit, td_weight=1.0, steps=20
+            tiny_maze,
+            tmp_path / unit,
+            td_normalization=unit,
+            td_weight=1.0,
+            steps=20,
+            td_steps=1,
         )
         trainer.train()
         with (tmp_path / unit / "metrics.csv").open() as f:

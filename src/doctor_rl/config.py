@@ -164,9 +164,12 @@ class TrainConfig:
     # MCAC, Wilcox et al. 2022): anchors q to returns the data shows are reachable.
     value_mc_floor: bool = False
     # n of the n-step TD target (1: Eq. 5 as written): the data's rewards of n steps,
-    # then the EMA target's q at the K-step view n steps later (doctor_rl.value); longer
-    # chains carry the return further per update, n ≥ the episode length is Monte Carlo.
-    td_steps: int = 1
+    # then the EMA target's q at the K-step view n steps later (doctor_rl.value); a chain
+    # that meets its episode's end first is the return-to-go (Monte Carlo). 1000 (0.4),
+    # chosen by measurement (docs/method.md, "The TD target's length"): one step moves
+    # value back one step per target update, which at γ = 1 over 1000-step episodes left
+    # q unable to rank states (ρ 0.34 → 0.87 on hopper-medium-replay).
+    td_steps: int = 1000
     # Share of each modality's tokens KEPT visible before AUTO_MASK cuts the future, one
     # drawn per modality and batch (paper D.1, "similar to Wu et al. 2023a"; 1.0 keeps all).
     mask_ratios: tuple[float, ...] = (0.6, 0.7, 0.8, 0.85, 0.9, 0.95, 1.0)

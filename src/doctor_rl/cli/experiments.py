@@ -100,7 +100,11 @@ def experiment_alignment(
         typer.Option(help="Doctor's TD expectile ν (paper: 0.7 gym, 0.9 Maze2D, 0.8 Adroit)."),
     ] = None,
     td_steps: Annotated[
-        int | None, typer.Option(help="n of Doctor's n-step TD target (preset: 1).")
+        int | None,
+        typer.Option(
+            help="n of Doctor's n-step TD target: the data's rewards of n steps, then the "
+            "target's q (default 1000: the return-to-go on episodes of ≤ 1000 steps; 1: Eq. 5)."
+        ),
     ] = None,
     threads: Annotated[int | None, typer.Option(help="torch threads for training.")] = None,
     mask_ratios: MaskRatiosOpt = None,

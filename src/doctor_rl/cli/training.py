@@ -54,7 +54,11 @@ def train(
     discount: Annotated[float | None, typer.Option(help="Override γ.")] = None,
     value_design: Annotated[str | None, typer.Option(help="causal, paper or iql.")] = None,
     td_steps: Annotated[
-        int | None, typer.Option(help="n of Doctor's n-step TD target (preset: 1).")
+        int | None,
+        typer.Option(
+            help="n of Doctor's n-step TD target: the data's rewards of n steps, then the "
+            "target's q (default 1000: the return-to-go on episodes of ≤ 1000 steps; 1: Eq. 5)."
+        ),
     ] = None,
     bf16: Annotated[bool | None, typer.Option("--bf16/--no-bf16", help="bf16 autocast.")] = None,
     threads: Annotated[int | None, typer.Option(help="torch threads.")] = None,
