@@ -106,3 +106,56 @@ def test_merge_refuses_runs_that_do_not_belong_together(
     assert result.exit_code == 2
     assert result.output.startswith("error: ") and message in result.output, result.output
     assert not out.exists()
+
+
+def test_the_literature_grid_and_radt_error_survive_a_merge(tmp_path: Path) -> None:
+    """``--grid literature``: RADT's 7 percentile targets and the 1.0–3.0 × best band,
+    and RADT's error per seed recomputed from the records; seeds run apart and merged
+    give the same numbers. A grid with --targets, or an unknown grid, is refused."""
+    from doctor_rl.data.loaders import load
+    from doctor_rl.experiments.metrics import literature_grid, literature_metrics
+    from doctor_rl.tasks import get_task
+
+    literature = [*ALIGN[:4], "--methods", "dt", "--preset", "tiny", "--grid", "literature"]
+    literature += ["--episodes", "1", "--quiet"]
+    with pytest.MonkeyPatch.context() as patch:
+        patch.setenv("MINARI_DATASETS_PATH", str(tmp_path / "minari"))
+        runner = CliRunner()
+        built = runner.invoke(app, ["data", "build", "maze2d-umaze", "--steps", "2000", "--quiet"])
+        assert built.exit_code == 0, built.output
+        for name, seeds in {"both": ["2", "0"], "s0": ["1", "0"], "s1": ["1", "1"]}.items():
+            args = [*literature, "--seeds", seeds[0], "--first-seed", seeds[1]]
+            result = runner.invoke(app, [*args, "--out", str(tmp_path / name)])
+            assert result.exit_code == 0, result.output
+        returns = load("maze2d-umaze").episode_returns(1.0)
+        for bad, message in (
+            (["--targets", "1,2"], "--grid literature sets the targets itself"),
+            (["--grid", "log"], "--grid must be one of linear, literature"),
+        ):
+            result = runner.invoke(app, [*literature, *bad, "--out", str(tmp_path / "bad")])
+            assert result.exit_code == 2 and message in result.output, result.output
+    both = json.loads((tmp_path / "both" / "alignment.json").read_text())
+    (group,) = both["groups"]
+    targets, kinds = literature_grid(returns)
+    assert group["targets"] == pytest.approx(targets) and group["target_kinds"] == kinds
+    assert kinds.count("percentile") == 7 and kinds.count("band") == 5
+    assert targets[7:] == pytest.approx([f * float(returns.max()) for f in (1, 1.5, 2, 2.5, 3)])
+    achieved = [
+        [
+            next(r["return"] for r in both["records"] if r["seed"] == s and r["target"] == t)
+            for t in group["targets"]
+        ]
+        for s in (0, 1)
+    ]
+    reference = get_task("maze2d-umaze").reference("d4rl")
+    expected = literature_metrics(
+        kinds, group["targets"], achieved, reference.min_score, reference.max_score
+    )
+    assert group["literature"] == pytest.approx(expected)
+    assert "RADT error inside" in (tmp_path / "both" / "alignment.md").read_text()
+    out = tmp_path / "merged"
+    paths = [str(tmp_path / s / "alignment.json") for s in ("s1", "s0")]
+    result = CliRunner().invoke(app, ["experiment", "alignment-merge", *paths, "--out", str(out)])
+    assert result.exit_code == 0, result.output
+    (merged,) = json.loads((out / "alignment.json").read_text())["groups"]
+    assert merged["literature"] == pytest.approx(group["literature"])

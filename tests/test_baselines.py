@@ -15,7 +15,12 @@ from doctor_rl.config import ModelConfig
 from doctor_rl.data.dataset import EpisodeDataset
 from doctor_rl.double_check import BatchedDoctorPolicy
 from doctor_rl.evaluate import evaluate
-from doctor_rl.experiments.metrics import alignment_metrics, spearman
+from doctor_rl.experiments.metrics import (
+    alignment_metrics,
+    literature_grid,
+    literature_metrics,
+    spearman,
+)
 from doctor_rl.methods import preset
 from doctor_rl.train import Trainer
 
@@ -73,6 +78,24 @@ def test_metrics_on_a_hand_made_example() -> None:
     assert spearman([1, 2, 3], [3, 2, 1]) == pytest.approx(-1.0)
     assert spearman([1, 2, 2, 3], [1, 2, 2, 3]) == pytest.approx(1.0)
     assert np.isnan(spearman([1, 2, 3], [5, 5, 5]))
+
+
+def test_radt_error_on_a_hand_made_example() -> None:
+    """RADT's grid (percentiles 5 … 95 in 7 steps, then 1.0–3.0 × the best) and its error
+    in points of the reference range, per seed and then averaged."""
+    targets, kinds = literature_grid(np.arange(101.0))  # percentile p of 0 … 100 is p
+    assert targets == pytest.approx([5, 20, 35, 50, 65, 80, 95, 100, 150, 200, 250, 300])
+    assert kinds == ["percentile"] * 7 + ["band"] * 5
+    kinds = ["percentile", "percentile", "band"]
+    # reference range 0 … 200: an error of 2 return units is 1 point
+    m = literature_metrics(kinds, [10, 20, 300], [[12, 20, 200], [10, 24, 300]], 0.0, 200.0)
+    assert m["radt_error_by_seed"] == pytest.approx([0.5, 1.0])
+    assert m["radt_error"] == pytest.approx(0.75) and m["radt_error_seed_std"] == pytest.approx(
+        0.25
+    )
+    assert m["band_error_by_seed"] == pytest.approx([50.0, 0.0]) and m["band_error"] == 25.0
+    with pytest.raises(ValueError, match="one entry per target"):
+        literature_metrics(kinds, [10, 20], [[1, 2, 3]], 0.0, 1.0)
 
 
 def test_alignment_experiment_end_to_end(minari_root: Path, tmp_path: Path) -> None:

@@ -38,6 +38,14 @@ def experiment_alignment(
     ] = None,
     dataset: Annotated[str | None, typer.Option(help="Dataset spec; default: the task's.")] = None,
     targets: Annotated[str | None, typer.Option(help="Comma-separated target returns.")] = None,
+    grid: Annotated[
+        str,
+        typer.Option(
+            help="Target grid when --targets is not given: linear (--num-targets from the data's "
+            "lowest return to --target-max-factor × its best) | literature (RADT's 7 targets "
+            "from the 5th to the 95th percentile, and 1.0–3.0 × the best; adds RADT's error)."
+        ),
+    ] = "linear",
     num_targets: Annotated[int, typer.Option(help="Grid size when --targets is not given.")] = 8,
     target_max_factor: Annotated[
         float, typer.Option(help="Grid top = factor × data max (paper: up to 3).")
@@ -137,6 +145,10 @@ def experiment_alignment(
     # before anything is trained.
     for method in method_list:
         preset(preset_name, task=task, method=method, **overrides)
+    if grid not in ("linear", "literature"):
+        raise ValueError(f"--grid must be one of linear, literature, got {grid!r}")
+    if grid == "literature" and targets is not None:
+        raise ValueError("--grid literature sets the targets itself; leave --targets out")
     if mode not in EVAL_MODES:
         raise ValueError(f"--mode must be one of {', '.join(EVAL_MODES)}, got {mode!r}")
     DoubleCheckConfig(mode=selection_mode(mode, offset), candidate_history=candidate_history)
@@ -148,6 +160,7 @@ def experiment_alignment(
         preset_name=preset_name,
         dataset_spec=dataset,
         targets=_floats(targets),
+        grid_kind=grid,
         num_targets=num_targets,
         target_max_factor=target_max_factor,
         remove_top=[v / 100 for v in _floats(remove_top) or [0.0]],

@@ -11,6 +11,12 @@ dataset's low end to ``target_max_factor`` × its max. Writes into ``out``:
 - ``alignment.md``: per method, mean |achieved − target| / the dataset's return
   range inside and beyond its support, Spearman's rank correlation, best return.
 
+``grid_kind="literature"`` evaluates instead at the grid the return-alignment literature
+reports (RADT, TMLR 2025): 7 targets from the 5th to the 95th percentile of the data's
+episode returns, and a band at 1.0–3.0 × its best (paper Fig. 5); each group then also
+gets RADT's error, |mean achieved − target| × 100 / (D4RL reference max − min),
+averaged over each part's targets and over seeds (``literature``).
+
 Alignment compares returns in the units of the return token; by default runs use
 ``discount = 1`` so those are plain episode returns (METHOD.md §2).
 """
@@ -27,10 +33,11 @@ from typing import Any
 import numpy as np
 
 from doctor_rl.config import Method
-from doctor_rl.experiments.metrics import alignment_metrics
+from doctor_rl.experiments.metrics import alignment_metrics, literature_grid, literature_metrics
 from doctor_rl.files import write_json
 from doctor_rl.methods import get_method, preset
 from doctor_rl.provenance import code_version
+from doctor_rl.tasks import get_task
 from doctor_rl.train import train_or_reuse
 
 
@@ -43,6 +50,7 @@ def run_alignment(
     preset_name: str = "cpu",
     dataset_spec: str | None = None,
     targets: Sequence[float] | None = None,
+    grid_kind: str = "linear",
     num_targets: int = 8,
     target_max_factor: float = 1.5,
     remove_top: Sequence[float] = (0.0,),
@@ -75,11 +83,13 @@ def run_alignment(
         data = base.drop_top_fraction(fraction) if fraction > 0 else base
         returns = data.episode_returns(discount)
         data_min, data_max = float(returns.min()), float(returns.max())
-        grid = (
-            list(targets)
-            if targets is not None
-            else np.linspace(data_min, target_max_factor * data_max, num_targets).tolist()
-        )
+        kinds: list[str] | None = None
+        if grid_kind == "literature":
+            grid, kinds = literature_grid(returns)
+        elif targets is not None:
+            grid = list(targets)
+        else:
+            grid = np.linspace(data_min, target_max_factor * data_max, num_targets).tolist()
         for method in methods:
             for n in num_candidates if get_method(method).value_head else [1]:
                 per_seed = []
@@ -175,6 +185,7 @@ def run_alignment(
                         "dataset_hash": data.content_hash(),
                         "metrics": alignment_metrics(grid, mean, data_min, data_max),
                         "value_check": _mean_checks(value_checks),
+                        **literature_group(task, kinds, grid, achieved_by_seed),
                     }
                 )
     summary = {
@@ -185,6 +196,7 @@ def run_alignment(
         "discount": discount,
         "episodes": episodes,
         "remove_top": list(remove_top),
+        "grid": grid_kind,
         "num_candidates": list(num_candidates),
         "return_window_fraction": return_window_fraction,
         "selection_mode": selection_mode,
@@ -204,6 +216,20 @@ def run_alignment(
     (out / "alignment.md").write_text(format_report(summary) + "\n")
     plot_alignment(summary, out)
     return summary
+
+
+def literature_group(
+    task: str, kinds: list[str] | None, grid: Sequence[float], achieved_by_seed: Any
+) -> dict[str, Any]:
+    """A group's ``target_kinds`` and RADT-style ``literature`` metrics on the task's D4RL
+    reference scores (nothing for a grid of another kind)."""
+    if kinds is None:
+        return {}
+    reference = get_task(task).reference("d4rl")
+    metrics = literature_metrics(
+        kinds, grid, achieved_by_seed, reference.min_score, reference.max_score
+    )
+    return {"target_kinds": kinds, "literature": metrics}
 
 
 def _mean_checks(checks: list[dict[str, float]]) -> dict[str, float]:
@@ -262,6 +288,26 @@ def format_report(summary: dict[str, Any]) -> str:
             f"{m['best']:.2f} | {group['data_max']:.2f} | "
             f"{_fmt(group.get('value_check', {}).get('spearman', float('nan')))} |"
         )
+    literature = [g for g in summary["groups"] if "literature" in g]
+    if literature:
+        lines += [
+            "",
+            "RADT's error (TMLR 2025): |mean achieved − target| × 100 / (D4RL reference max − "
+            "min), averaged over the 7 targets from the 5th to the 95th percentile of the data's "
+            "episode returns (inside) or the band at 1.0–3.0 × its best (beyond), and over "
+            "seeds; ± the seeds' std.",
+            "",
+            "| top removed | method | N | RADT error inside | band error beyond |",
+            "|---|---|---|---|---|",
+        ]
+        for group in literature:
+            m = group["literature"]
+            lines.append(
+                f"| {round(100 * group['remove_top'])}% | {group['method']} | "
+                f"{group['num_candidates']} | "
+                f"{m['radt_error']:.1f} ± {m['radt_error_seed_std']:.1f} | "
+                f"{m['band_error']:.1f} ± {m['band_error_seed_std']:.1f} |"
+            )
     return "\n".join(lines)
 
 

@@ -17,7 +17,7 @@ from typing import Any
 
 import numpy as np
 
-from doctor_rl.experiments.alignment import format_report, plot_alignment
+from doctor_rl.experiments.alignment import format_report, literature_group, plot_alignment
 from doctor_rl.experiments.metrics import alignment_metrics
 from doctor_rl.files import write_json, write_text_atomic
 
@@ -28,6 +28,7 @@ SAME = (
     "discount",
     "episodes",
     "remove_top",
+    "grid",
     "num_candidates",
     "return_window_fraction",
     "selection_mode",
@@ -46,6 +47,7 @@ def _read(path: Path) -> dict[str, Any]:
         raise ValueError(f"{path}: not a readable alignment.json ({err})") from err
     if not isinstance(summary, dict):
         raise ValueError(f"{path}: not an alignment.json (top level is not an object)")
+    summary.setdefault("grid", "linear")  # written since 0.4; before, every grid was linear
     for field in (*SAME, "methods", "seeds", "groups", "records", "code_version"):
         if field not in summary:
             raise ValueError(f"{path}: field {field!r} is missing (not an alignment.json?)")
@@ -135,6 +137,9 @@ def merge_alignment(paths: Sequence[Path], out: Path, *, command: str = "") -> d
                     base["targets"], achieved.mean(axis=0), base["data_min"], base["data_max"]
                 ),
                 "value_check": value_check,
+                **literature_group(
+                    first["task"], base.get("target_kinds"), base["targets"], achieved
+                ),
             }
         )
     versions = sorted({s["code_version"] for _, s in runs})
