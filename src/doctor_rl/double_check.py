@@ -57,7 +57,10 @@ __all__ = [
 class DoubleCheckConfig:
     num_candidates: int = 300  # N (paper: 300); 1 turns the double check off (MTM's evaluation)
     return_window: float | None = None  # δ in return units; None: fraction × dataset max
-    return_window_fraction: float = 0.05  # paper: δ = 5% of the dataset's max return
+    # δ as a fraction of the dataset's max return. The paper gives none; 0.5 (0.4, was
+    # 0.05) by measurement: at 5% the N candidates are one action, at 50% their realised
+    # returns differ inside the support (docs/method.md, "δ and the candidate windows").
+    return_window_fraction: float = 0.5
     # A registered selection rule: alignment = argmin |q − R| (paper), max = argmax q
     # (released code), boltzmann = draw i ∝ exp(β q_i / return scale) (Eq. 9, the
     # online explorer); the controls of doctor_rl.experiments.controls add random and

@@ -58,7 +58,7 @@ def experiment_alignment(
     ] = "64",
     return_window_fraction: Annotated[
         float, typer.Option(help="Doctor's δ as a fraction of the data's max return.")
-    ] = 0.05,
+    ] = 0.5,
     episodes: Annotated[int, typer.Option()] = 10,
     discount: Annotated[float, typer.Option(help="γ of every method's return tokens.")] = 1.0,
     steps: Annotated[int | None, typer.Option(help="Override the preset's step count.")] = None,

@@ -55,7 +55,7 @@ def run_alignment(
     target_max_factor: float = 1.5,
     remove_top: Sequence[float] = (0.0,),
     num_candidates: Sequence[int] = (64,),
-    return_window_fraction: float = 0.05,
+    return_window_fraction: float = 0.5,
     selection_mode: str = "alignment",
     target_offset: float = 0.0,
     candidate_history: str = "current",
