@@ -508,3 +508,74 @@ def test_the_td_term_shapes_the_transformer_in_return_std_units(
         preset("tiny", td_normalization="returns")
     with pytest.raises(ValueError, match="td_weight must be finite"):
         preset("tiny", td_weight=float("nan"))
+
+
+def test_the_ordering_term_trains_the_return_tokens_effect_not_q(
+    tiny_maze: EpisodeDataset, tmp_path: Path
+) -> None:
+    """Issue 38 item 6(b): with ``order_weight`` > 0 the value head's gradient is the
+    same as without it (q is held fixed in that term) while the transformer's changes,
+    and a step down the term's gradient lowers it (actions proposed under a raised return
+    token get a higher q relative to the data token's). Off, it draws no random numbers."""
+    from doctor_rl.doctor import order_loss
+    from doctor_rl.methods import get_method
+
+    grads = {}
+    for weight in (0.0, 1.0):
+        trainer = _trainer(tiny_maze, tmp_path / f"w{weight}", batch_size=32, order_weight=weight)
+        trainer.model.eval()  # no dropout: the two runs differ only by the term
+        batch = batch_to_tensors(trainer.sampler.sample(32), trainer.normalization)
+        visible = torch.from_numpy(inference_view(trainer.context, 2))
+        method = get_method("doctor")
+        torch.manual_seed(5)
+        state = torch.get_rng_state()
+        losses = method.loss(
+            trainer.model,
+            trainer.target,
+            batch,
+            visible,
+            trainer.config,
+            0.7,
+            trainer.normalization,
+        )
+        assert ("order_term" in losses) is (weight > 0)
+        assert torch.equal(torch.get_rng_state(), state) is (weight == 0)
+        trainer.model.zero_grad()
+        method.backward(losses, trainer.model)
+        grads[weight] = {
+            n: p.grad.clone() for n, p in trainer.model.named_parameters() if p.grad is not None
+        }
+    for name, grad in grads[0.0].items():
+        if name.startswith("value_head."):
+            torch.testing.assert_close(grads[1.0][name], grad)
+    moved = [
+        n
+        for n, g in grads[0.0].items()
+        if n.startswith("transformer.") and not torch.allclose(grads[1.0][n], g)
+    ]
+    assert moved
+    model, config = trainer.model, trainer.config
+    unit = trainer.normalization.td_loss_unit("return_std") ** 0.5
+
+    def term() -> torch.Tensor:
+        torch.manual_seed(7)  # the same shifts every time
+        recon = model.transformer(
+            batch["returns_to_go"], batch["states"], batch["actions"], batch["timesteps"], visible
+        )
+        latents = model.value_inputs(recon, batch["states"], batch["actions"], batch["timesteps"])
+        return order_loss(model, recon, latents, batch, visible, config, unit)
+
+    before = term()
+    shared = list(model.transformer.parameters())
+    step = torch.autograd.grad(before, shared, allow_unused=True)
+    with torch.no_grad():
+        for p, g in zip(shared, step, strict=True):
+            if g is not None:
+                p.sub_(0.5 * g)
+    assert float(term().detach()) < float(before.detach())
+    for bad, message in (
+        ({"order_weight": -1.0}, "order_weight"),
+        ({"order_noise": 0.0}, "order_noise"),
+    ):
+        with pytest.raises(ValueError, match=message):
+            preset("tiny", **bad)

@@ -6,7 +6,7 @@ double check reads it? And how much does the TD term weigh in training?
         [--runs /work/runs/value_check] [--out docs/results/diagnostics/value_check]
 
 METHOD.md §4 items 3–4. Each cell (``td_normalization:td_weight``, then optionally
-``:td_steps=N`` and ``:expectile=X``, e.g. ``return_std:1:td_steps=1000``) trains Doctor at the
+``:td_steps=N``, ``:expectile=X``, ``:order_weight=W``, ``:order_noise=S``, e.g. ``return_std:1:td_steps=1000``) trains Doctor at the
 ``cpu`` preset on the task's data less a held-out tenth of its episodes (a seeded draw,
 recorded), then measures:
 
@@ -99,7 +99,7 @@ def shares(run: Path) -> dict[str, float]:
     }
 
 
-CELL_EXTRAS = {"td_steps": int, "expectile": float}
+CELL_EXTRAS = {"td_steps": int, "expectile": float, "order_weight": float, "order_noise": float}
 
 
 def parse_cell(cell: str) -> tuple[str, str, dict[str, Any]]:

@@ -154,6 +154,14 @@ class TrainConfig:
     td_normalization: TDNormalization = "return_std"
     td_weight: float = 1.0  # weight of the TD loss in Eq. 6, in td_normalization's unit
     target_ema: float = 0.005  # Polyak rate of the EMA target used for the bootstrap
+    # Issue 38 item 6(b), beyond the paper: Q-align DT's ordering term (Yang & Zhang,
+    # ICML 2026) on Doctor's transformer. Each window's return tokens are shifted by one
+    # draw of N(0, order_noise²) (in units of the data's best return) and the action
+    # predicted under the shift must not have a lower q (the value head held fixed) than
+    # the one under the data's tokens when the shift is up, nor higher when it is down.
+    # 0 (default): off, and no random numbers are drawn (doctor_rl.doctor.order_loss).
+    order_weight: float = 0.0
+    order_noise: float = 0.5
     value_design: ValueDesign = "causal"  # see doctor_rl.value (METHOD.md §4)
     # Where q's target is the reward alone: "episode" = every episode end of the data
     # (the return token stops there too), "termination" = only true terminations.
@@ -230,9 +238,11 @@ class TrainConfig:
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, int) or value < 1:
                 raise ValueError(f"{name} must be a positive integer, got {value!r}")
-        if not (math.isfinite(self.td_weight) and self.td_weight >= 0):
-            raise ValueError(f"td_weight must be finite and ≥ 0, got {self.td_weight!r}")
-        for name in ("lr", "value_lr", "grad_clip", "target_ema"):
+        for name in ("td_weight", "order_weight"):
+            value = getattr(self, name)
+            if not (math.isfinite(value) and value >= 0):
+                raise ValueError(f"{name} must be finite and ≥ 0, got {value!r}")
+        for name in ("lr", "value_lr", "grad_clip", "target_ema", "order_noise"):
             value = getattr(self, name)
             if not (math.isfinite(value) and value > 0):
                 raise ValueError(f"{name} must be a finite positive number, got {value!r}")

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import numpy as np
 import torch
+import torch.nn.functional as F
 from torch import Tensor, nn
 
 from doctor_rl.config import ModelConfig, TrainConfig, ValueDesign
@@ -110,6 +111,39 @@ def shifted_window(batch: dict[str, Tensor]) -> tuple[Tensor, Tensor, Tensor, Te
     return tuple(batch[f"next_{k}"] for k in ("returns_to_go", "states", "actions", "timesteps"))  # type: ignore[return-value]
 
 
+def order_loss(
+    doctor: Doctor,
+    recon: dict[str, Tensor],
+    latents: Tensor,
+    batch: dict[str, Tensor],
+    visible: Tensor,
+    config: TrainConfig,
+    q_unit: float,
+) -> Tensor:
+    """Q-align DT's ordering term (Yang & Zhang, ICML 2026; ``TrainConfig.order_weight``)
+    on Doctor: every window's return tokens move by one draw ``c ~ N(0, σ²)``
+    (``order_noise``, in units of the data's best return), the model proposes the actions
+    again, and ``softplus(−sign(c) · (q(z, â_c) − q(z, â)) / q_unit)`` is averaged over
+    the valid positions whose action the model had to predict. ``z`` (the return-blind
+    value latents) and ``â`` (the actions under the data's tokens) are held fixed, and
+    the caller takes this term's gradient for the transformer only, so it trains the
+    return token's effect on the proposed action, not q. ``q_unit``: the std of the
+    scaled return-to-go, so the margin is in the TD term's unit."""
+    returns, mask = batch["returns_to_go"], batch["mask"]
+    shift = config.order_noise * torch.randn(returns.shape[0], 1, device=returns.device)
+    moved = doctor.transformer(
+        (returns + shift) * mask, batch["states"], batch["actions"], batch["timesteps"], visible
+    )
+    hidden = torch.ones(3 * returns.shape[1], dtype=torch.bool, device=returns.device)
+    hidden[visible] = False  # ``visible``: the indices of the tokens the model sees
+    where = (mask & hidden.view(-1, 3)[None, :, 2]).float()
+    fixed = latents.detach()
+    q_data = doctor.value_head.q(fixed, recon["actions"].detach()).float()
+    q_moved = doctor.value_head.q(fixed, moved["actions"]).float()
+    margin = torch.sign(shift) * (q_moved - q_data) / q_unit
+    return (F.softplus(-margin) * where).sum() / where.sum().clamp(min=1)
+
+
 def joint_loss(
     doctor: Doctor,
     target: Doctor,
@@ -119,6 +153,7 @@ def joint_loss(
     expectile: float,
     td: bool = True,
     td_unit: float = 1.0,
+    q_unit: float = 1.0,
 ) -> dict[str, Tensor]:
     """Eq. 6 on one batch: reconstruction (Eq. 4, MSE on normalised tokens, equal weight
     per modality) plus the TD loss (Eq. 5) divided by ``td_unit``
@@ -183,6 +218,10 @@ def joint_loss(
     losses["recon"] = _weighted_recon(losses, config)
     losses["td_term"] = config.td_weight * losses["td"]
     losses["loss"] = losses["recon"] + losses["td_term"]
+    if config.order_weight > 0:
+        order = order_loss(doctor, recon, latents, batch, visible, config, q_unit)
+        losses["order_term"] = config.order_weight * order
+        losses["loss"] = losses["loss"] + losses["order_term"]
     losses["td_share_loss"] = (losses["td_term"] / losses["loss"].clamp(min=1e-30)).detach()
     return losses
 

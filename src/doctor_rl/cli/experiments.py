@@ -114,6 +114,17 @@ def experiment_alignment(
             "target's q (default 1000: the return-to-go on episodes of ≤ 1000 steps; 1: Eq. 5)."
         ),
     ] = None,
+    order_weight: Annotated[
+        float | None,
+        typer.Option(
+            help="Doctor's ordering term (issue 38 item 6b, Q-align DT): a raised return token "
+            "must not propose an action of lower q. Weight; default 0 (off)."
+        ),
+    ] = None,
+    order_noise: Annotated[
+        float | None,
+        typer.Option(help="σ of the ordering term's return shift, × the data's best return."),
+    ] = None,
     threads: Annotated[int | None, typer.Option(help="torch threads for training.")] = None,
     mask_ratios: MaskRatiosOpt = None,
     recon_weights: ReconWeightsOpt = None,
@@ -136,6 +147,8 @@ def experiment_alignment(
         "value_lr": value_lr,
         "expectile": expectile,
         "td_steps": td_steps,
+        "order_weight": order_weight,
+        "order_noise": order_noise,
         "threads": threads,
     }
     overrides: dict[str, Any] = {k: v for k, v in given.items() if v is not None}

@@ -59,7 +59,11 @@ class DoctorMethod(Method):
         if not self.value_head:
             return joint_loss(model, target, batch, visible, config, expectile, td=False)
         unit = normalization.td_loss_unit(config.td_normalization)
-        return joint_loss(model, target, batch, visible, config, expectile, td_unit=unit)
+        # the ordering term's margin in standard deviations of the scaled return-to-go
+        q_unit = normalization.td_loss_unit("return_std") ** 0.5 if config.order_weight else 1.0
+        return joint_loss(
+            model, target, batch, visible, config, expectile, td_unit=unit, q_unit=q_unit
+        )
 
     def backward(self, losses: dict[str, Tensor], model: nn.Module) -> dict[str, float]:
         """The TD term's gradient and the reconstruction's, taken apart (the value pass and
@@ -83,10 +87,18 @@ class DoctorMethod(Method):
             td_grads = grads[: len(shared)]
             for head, grad in zip(heads, grads[len(shared) :], strict=True):
                 head.grad = grad
+        order_grads: tuple[Tensor | None, ...] = (None,) * len(shared)
+        if "order_term" in losses:  # the transformer's only: q is held fixed there
+            order_grads = torch.autograd.grad(
+                losses["order_term"], shared, retain_graph=True, allow_unused=True
+            )
         losses["recon"].backward()  # type: ignore[no-untyped-call]
         td_norm = _norm([g for g in td_grads if g is not None])
         recon_norm = _norm([p.grad for p in shared if p.grad is not None])
         for p, g in zip(shared, td_grads, strict=True):
+            if g is not None:
+                p.grad = g if p.grad is None else p.grad.add_(g)
+        for p, g in zip(shared, order_grads, strict=True):
             if g is not None:
                 p.grad = g if p.grad is None else p.grad.add_(g)
         return {"td_share_grad": td_norm / max(td_norm + recon_norm, 1e-30)}
