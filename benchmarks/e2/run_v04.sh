@@ -1,0 +1,37 @@
+#!/usr/bin/env bash
+# E2 at 0.4 (issue 38 item 5): hopper-medium-replay, 20,000 steps, seeds 0-2, RADT's grid.
+# Doctor (alignment), its random-choice control and max mode on the same trained runs,
+# MTM and DT; and the ordering-term lever (item 6b). Every command resumes: finished
+# trainings are reused and every (target, mode) evaluation is cached in its run folder,
+# so the script can be stopped and started again (one session's share at a time).
+#
+#   bash benchmarks/e2/run_v04.sh SEED [ROOT]     # one seed's cells, in order
+#   bash benchmarks/e2/run_v04.sh merge [ROOT]    # when seeds 0-2 are done
+#
+# ROOT defaults to /work/runs/e2-v04; the merged results go to docs/results/e2_alignment/v04/.
+set -euo pipefail
+what=${1:?usage: run_v04.sh SEED|merge [ROOT]}
+root=${2:-/work/runs/e2-v04}
+common=(--task hopper-medium-replay --preset cpu --steps 20000 --threads 1 --grid literature
+        --return-window-fraction 0.5 --num-candidates 64 --quiet)
+out=docs/results/e2_alignment/v04
+if [[ $what == merge ]]; then
+  for variant in align random max order; do
+    doctor-rl experiment alignment-merge "$root"/$variant/s{0,1,2}/alignment.json \
+      --out "$out/$variant"
+  done
+  exit 0
+fi
+seed=$what
+seeds=(--seeds 1 --first-seed "$seed")
+export OMP_NUM_THREADS=1
+doctor-rl experiment alignment "${common[@]}" "${seeds[@]}" --methods doctor,mtm,dt \
+  --out "$root/align/s$seed"
+for mode in random max; do  # the same trained Doctor run, another choice rule
+  mkdir -p "$root/$mode/s$seed/runs"
+  ln -sfn "$root/align/s$seed/runs/doctor-top0-s$seed" "$root/$mode/s$seed/runs/doctor-top0-s$seed"
+  doctor-rl experiment alignment "${common[@]}" "${seeds[@]}" --methods doctor --mode "$mode" \
+    --out "$root/$mode/s$seed"
+done
+doctor-rl experiment alignment "${common[@]}" "${seeds[@]}" --methods doctor --order-weight 1 \
+  --out "$root/order/s$seed"
