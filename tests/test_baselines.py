@@ -13,7 +13,7 @@ import doctor_rl
 from doctor_rl.baselines.dt import BatchedDTPolicy, DecisionTransformer
 from doctor_rl.config import ModelConfig
 from doctor_rl.data.dataset import EpisodeDataset
-from doctor_rl.double_check import BatchedDoctorPolicy
+from doctor_rl.double_check import BatchedDoctorPolicy, DoubleCheckConfig
 from doctor_rl.evaluate import evaluate
 from doctor_rl.experiments.metrics import (
     alignment_metrics,
@@ -151,3 +151,63 @@ def test_alignment_experiment_end_to_end(minari_root: Path, tmp_path: Path) -> N
     assert "closest to R +3 (ignores q)" in (out / "alignment.md").read_text()
     evals = sorted(p.name for p in (out / "runs" / "doctor-top0-s0" / "eval").iterdir())
     assert sum("_offset+3_" in name for name in evals) == 2, evals  # one cache per target
+
+
+def test_dt_with_the_double_check_trains_resumes_and_chooses_by_q(
+    tiny_maze: EpisodeDataset, tmp_path: Path
+) -> None:
+    """Issue 38 item 6(a): DT with Doctor's value head. Its value pass is causal and
+    return-blind; training moves the value head and resumes bit for bit; acting, its
+    candidates' actions differ (DT's action follows the return token) and alignment
+    mode executes the one whose q is closest to the target."""
+    from safetensors.torch import load_file
+
+    from doctor_rl.agent import load
+    from doctor_rl.baselines.dt_check import CheckedDT
+
+    config = preset("tiny", method="dt_check")
+    straight = Trainer(config, tmp_path / "a", dataset=tiny_maze, progress=False)
+    model = straight.model
+    assert isinstance(model, CheckedDT)
+    before = [p.detach().clone() for p in model.value_head.parameters()]
+    draw = torch.Generator().manual_seed(0)  # not the training's stream
+    states = torch.randn(2, 4, tiny_maze.obs_dim, generator=draw)
+    actions = torch.rand(2, 4, tiny_maze.act_dim, generator=draw)
+    timesteps = torch.arange(4).repeat(2, 1)
+    model.eval()
+    with torch.no_grad():
+        base = model.transformer.value_latents(states, actions, timesteps)
+        later = states.clone()
+        later[:, 2:] += 1.0
+        moved = model.transformer.value_latents(later, actions, timesteps)
+        torch.testing.assert_close(base[:, :2], moved[:, :2])  # nothing from the future
+        assert not torch.allclose(base[:, 2], moved[:, 2])
+    summary = straight.train()
+    assert np.isfinite(summary["final"]["td"]) and summary["value_check"]["steps"] > 0
+    assert any(
+        not torch.equal(a, b) for a, b in zip(before, model.value_head.parameters(), strict=True)
+    )
+    interrupted = Trainer(config, tmp_path / "b", dataset=tiny_maze, progress=False)
+    interrupted.train(until=3)
+    Trainer(config, tmp_path / "b", dataset=tiny_maze, progress=False).train(resume=True)
+    a, b = (
+        load_file(str(tmp_path / r / "checkpoints/step_00000006/weights.safetensors"))
+        for r in ("a", "b")
+    )
+    assert all(torch.equal(a[k], b[k]) for k in a)
+    agent = load(tmp_path / "a")
+    target = float(agent.normalization.dataset_return_max)
+    check = DoubleCheckConfig(num_candidates=8, return_window_fraction=1.0, mode="alignment")
+    policy = agent.batched_policy(np.array([target, target]), check)
+    assert isinstance(policy, BatchedDoctorPolicy)
+    from doctor_rl.envs import make_env
+
+    env = make_env("maze2d-umaze")
+    obs, _ = env.reset(seed=0)
+    policy.act(np.stack([obs, obs]).astype(np.float32))
+    env.close()
+    got = policy.last_candidates
+    spread = got["actions"][0].std(axis=0).mean()
+    assert spread > 1e-4  # the candidates are not one action
+    gap = np.abs(got["q"] - target)
+    np.testing.assert_array_equal(got["chosen"], gap.argmin(axis=1))

@@ -78,7 +78,7 @@ def test_every_method_owns_its_presets(name: str, size: str) -> None:
         dataclasses.replace(own, seed=3, runtime=dataclasses.replace(own.runtime, threads=1))
         == config
     )
-    if name == "dt" and size == "paper":  # DT's own paper defaults (Chen et al. 2021)
+    if name in ("dt", "dt_check") and size == "paper":  # DT's paper defaults (Chen et al. 2021)
         assert (config.context, config.batch_size, config.model.heads) == (20, 64, 1)
     else:  # the shared sizes: like for like with Doctor
         assert config.model == preset(size, method="doctor").model
@@ -87,7 +87,7 @@ def test_every_method_owns_its_presets(name: str, size: str) -> None:
 def test_the_registry_names_the_d3rlpy_family_beside_ours() -> None:
     from doctor_rl.methods import ALL_METHODS, EXTERNAL, is_external
 
-    assert ALL_METHODS == ("doctor", "mtm", "dt", "iql", "cql", "td3bc", "bc")
+    assert ALL_METHODS == ("doctor", "mtm", "dt", "dt_check", "iql", "cql", "td3bc", "bc")
     assert set(EXTERNAL.values()) == {"d3rlpy"}
     assert [is_external(m) for m in ("doctor", "dt", "iql", "bc")] == [False, False, True, True]
     with pytest.raises(ValueError, match=r"method must be one of doctor, .*, bc, got 'ppo'"):
@@ -105,6 +105,7 @@ def test_acting_sees_what_training_showed(
     timestep. A history that drifted from the training windows by one step, a return
     token updated differently from the data's return-to-go, or timesteps counted from
     elsewhere would all break this."""
+    from doctor_rl.baselines.dt import DecisionTransformer
     from doctor_rl.model import inference_view
     from doctor_rl.train import batch_to_tensors
 
@@ -142,6 +143,8 @@ def test_acting_sees_what_training_showed(
         with torch.no_grad():
             if transformer is None:  # DT: the causal output at s_t
                 trained = agent.model(*inputs)[0, position]
+            elif isinstance(transformer, DecisionTransformer):  # DT with the double check
+                trained = transformer(*inputs)[0, position]
             else:
                 view = torch.from_numpy(inference_view(context, position))
                 trained = transformer(*inputs, view)["actions"][0, position]

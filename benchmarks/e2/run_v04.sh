@@ -1,7 +1,8 @@
 #!/usr/bin/env bash
 # E2 at 0.4 (issue 38 item 5): hopper-medium-replay, 20,000 steps, seeds 0-2, RADT's grid.
 # Doctor (alignment), its random-choice control and max mode on the same trained runs,
-# MTM and DT; and the ordering-term lever (item 6b). Every command resumes: finished
+# MTM and DT; and the two levers of item 6: the ordering term (6b) and DT with the double
+# check (6a, alignment and its random-choice control). Every command resumes: finished
 # trainings are reused and every (target, mode) evaluation is cached in its run folder,
 # so the script can be stopped and started again (one session's share at a time).
 #
@@ -16,7 +17,7 @@ common=(--task hopper-medium-replay --preset cpu --steps 20000 --threads 1 --gri
         --return-window-fraction 0.5 --num-candidates 64 --quiet)
 out=docs/results/e2_alignment/v04
 if [[ $what == merge ]]; then
-  for variant in align random max order; do
+  for variant in align random max order dtcheck dtcheck_random; do
     doctor-rl experiment alignment-merge "$root"/$variant/s{0,1,2}/alignment.json \
       --out "$out/$variant"
   done
@@ -35,3 +36,10 @@ for mode in random max; do  # the same trained Doctor run, another choice rule
 done
 doctor-rl experiment alignment "${common[@]}" "${seeds[@]}" --methods doctor --order-weight 1 \
   --out "$root/order/s$seed"
+doctor-rl experiment alignment "${common[@]}" "${seeds[@]}" --methods dt_check \
+  --out "$root/dtcheck/s$seed"
+mkdir -p "$root/dtcheck_random/s$seed/runs"
+ln -sfn "$root/dtcheck/s$seed/runs/dt_check-top0-s$seed" \
+  "$root/dtcheck_random/s$seed/runs/dt_check-top0-s$seed"
+doctor-rl experiment alignment "${common[@]}" "${seeds[@]}" --methods dt_check --mode random \
+  --out "$root/dtcheck_random/s$seed"

@@ -18,7 +18,7 @@ from doctor_rl.files import write_json
 from doctor_rl.records import RecordError, from_record, read_json_object
 from doctor_rl.tasks import Family, get_task
 
-Method = Literal["doctor", "mtm", "dt"]
+Method = Literal["doctor", "mtm", "dt", "dt_check"]
 ValueDesign = Literal["causal", "paper", "iql"]
 ValueEnd = Literal["episode", "termination"]
 ReconLoss = Literal["all", "masked"]
@@ -127,7 +127,9 @@ RESUME_MAY_CHANGE = ("threads", "keep_checkpoints", "log_every", "tensorboard")
 @dataclass
 class TrainConfig:
     task: str = "maze2d-umaze"  # task name from the registry
-    method: Method = "doctor"  # doctor; mtm (no TD loss, no double check); dt (baselines/dt.py)
+    # doctor; mtm (no TD loss, no double check); dt (baselines/dt.py); dt_check (DT with
+    # Doctor's value head and double check, baselines/dt_check.py; issue 38 item 6a)
+    method: Method = "doctor"
     dataset: str | None = None  # dataset spec (task name, Minari id, HDF5 path); None: the task's
     context: int | None = None  # window length K; None: paper D.2 per family (4 / 10 / 12)
     batch_size: int = 1024  # windows per step (paper: 1024)

@@ -195,23 +195,8 @@ def joint_loss(
             if doctor.design == "iql"
             else None
         )
-    ends = "ahead_episode_ends" if config.value_end == "episode" else "ahead_terminations"
-    bootstrap, terminal = td_pairs(mask, batch["next_mask"], batch[ends])
-    temporal = td_loss(
-        doctor.value_head,
-        target.value_head,
-        latents,
-        actions,
-        batch["ahead_rewards"],
-        bootstrap,
-        terminal,
-        config.discount,
-        expectile,
-        next_target_latents=next_target_latents,
-        next_actions=shifted[2],
-        target_latents=here,
-        floor=returns if config.value_mc_floor else None,
-        steps=config.td_steps,
+    temporal = window_td(
+        doctor, target, batch, latents, next_target_latents, config, expectile, here
     )
     losses["td"] = temporal["td"] / td_unit
     losses["q_mean"] = temporal["q_mean"].detach()
@@ -224,6 +209,40 @@ def joint_loss(
         losses["loss"] = losses["loss"] + losses["order_term"]
     losses["td_share_loss"] = (losses["td_term"] / losses["loss"].clamp(min=1e-30)).detach()
     return losses
+
+
+def window_td(
+    doctor: Doctor,
+    target: Doctor,
+    batch: dict[str, Tensor],
+    latents: Tensor,
+    next_target_latents: Tensor,
+    config: TrainConfig,
+    expectile: float,
+    here: Tensor | None = None,
+) -> dict[str, Tensor]:
+    """Eq. 5 on a batch of windows (:func:`doctor_rl.value.td_loss`), for any model with
+    Doctor's value head: ``latents`` the online model's value latents of the window,
+    ``next_target_latents`` the EMA target's of the window shifted by ``td_steps``,
+    ``here`` the target's of the window itself (``iql`` only)."""
+    ends = "ahead_episode_ends" if config.value_end == "episode" else "ahead_terminations"
+    bootstrap, terminal = td_pairs(batch["mask"], batch["next_mask"], batch[ends])
+    return td_loss(
+        doctor.value_head,
+        target.value_head,
+        latents,
+        batch["actions"],
+        batch["ahead_rewards"],
+        bootstrap,
+        terminal,
+        config.discount,
+        expectile,
+        next_target_latents=next_target_latents,
+        next_actions=batch["next_actions"],
+        target_latents=here,
+        floor=batch["returns_to_go"] if config.value_mc_floor else None,
+        steps=config.td_steps,
+    )
 
 
 # The target is only ever run for the bootstrap: its reconstruction heads are never read,

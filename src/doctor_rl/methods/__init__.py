@@ -12,10 +12,12 @@ from typing import Any
 from doctor_rl.baselines.d3rlpy_adapter import D3RLPY_METHODS
 from doctor_rl.config import PRESETS, TrainConfig, apply_overrides
 from doctor_rl.methods.base import Method
-from doctor_rl.methods.dt import DTMethod
+from doctor_rl.methods.dt import DTCheckMethod, DTMethod
 from doctor_rl.methods.masked import DoctorMethod, MTMMethod
 
-METHODS: dict[str, Method] = {m.name: m for m in (DoctorMethod(), MTMMethod(), DTMethod())}
+METHODS: dict[str, Method] = {
+    m.name: m for m in (DoctorMethod(), MTMMethod(), DTMethod(), DTCheckMethod())
+}
 EXTERNAL: dict[str, str] = {name: "d3rlpy" for name in D3RLPY_METHODS}  # name → library
 ALL_METHODS: tuple[str, ...] = (*METHODS, *EXTERNAL)
 
@@ -53,6 +55,7 @@ __all__ = [
     "ALL_METHODS",
     "EXTERNAL",
     "METHODS",
+    "DTCheckMethod",
     "DTMethod",
     "DoctorMethod",
     "MTMMethod",

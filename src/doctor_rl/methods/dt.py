@@ -2,15 +2,21 @@
 
 from __future__ import annotations
 
+import copy
+from dataclasses import replace
 from typing import Any, ClassVar
 
 import numpy as np
+import torch
 from torch import Tensor, nn
 
 from doctor_rl.baselines.dt import BatchedDTPolicy, DecisionTransformer, dt_loss
+from doctor_rl.baselines.dt_check import CheckedDT, dt_check_loss
 from doctor_rl.config import ModelConfig, RuntimeConfig, TrainConfig
 from doctor_rl.data.normalization import Normalization
-from doctor_rl.methods.base import Method, Optimizers, adamw
+from doctor_rl.doctor import ema_update
+from doctor_rl.double_check import BatchedDoctorPolicy, DoubleCheckConfig
+from doctor_rl.methods.base import Method, Optimizers, adamw, fused
 
 
 class DTMethod(Method):
@@ -25,7 +31,7 @@ class DTMethod(Method):
             return super().preset(name, task)
         return TrainConfig(
             task=task,
-            method="dt",
+            method=self.name,  # type: ignore[arg-type]
             context=20,
             batch_size=64,
             steps=100_000,
@@ -66,3 +72,62 @@ class DTMethod(Method):
     ) -> BatchedDTPolicy:
         assert isinstance(model, DecisionTransformer)
         return BatchedDTPolicy(model, normalization, config.discount, target_returns)
+
+
+class DTCheckMethod(DTMethod):
+    """DT with Doctor's double check (issue 38 item 6(a); :mod:`doctor_rl.baselines.dt_check`):
+    DT's presets and action loss, plus a return-blind value pass and Doctor's value head
+    trained jointly by Eq. 5, and Doctor's double-check policy at evaluation."""
+
+    name: ClassVar[str] = "dt_check"
+    value_head: ClassVar[bool] = True
+    double_check: ClassVar[bool] = True
+
+    def build(
+        self, config: TrainConfig, obs_dim: int, act_dim: int, context: int
+    ) -> tuple[nn.Module, nn.Module | None, Optimizers]:
+        model = CheckedDT(obs_dim, act_dim, context, config.model)
+        target = copy.deepcopy(model).requires_grad_(False).eval()
+        optimizers: Optimizers = {
+            "transformer": adamw(model.transformer.parameters(), config),
+            "value_head": torch.optim.Adam(
+                model.value_head.parameters(),
+                lr=config.value_lr,
+                weight_decay=config.value_weight_decay,
+                fused=fused(config),
+            ),
+        }
+        return model, target, optimizers
+
+    def loss(
+        self,
+        model: nn.Module,
+        target: nn.Module | None,
+        batch: dict[str, Tensor],
+        visible: Tensor,
+        config: TrainConfig,
+        expectile: float,
+        normalization: Normalization,
+    ) -> dict[str, Tensor]:
+        assert isinstance(model, CheckedDT) and isinstance(target, CheckedDT)
+        unit = normalization.td_loss_unit(config.td_normalization)
+        return dt_check_loss(model, target, batch, config, expectile, unit)
+
+    def after_step(self, model: nn.Module, target: nn.Module | None, config: TrainConfig) -> None:
+        assert isinstance(model, CheckedDT) and isinstance(target, CheckedDT)
+        ema_update(target, model, config.target_ema)
+
+    def policy(  # type: ignore[override]
+        self,
+        model: nn.Module,
+        normalization: Normalization,
+        config: TrainConfig,
+        target_returns: np.ndarray,
+        double_check: Any,
+        seed: int,
+    ) -> BatchedDoctorPolicy:
+        assert isinstance(model, CheckedDT)
+        check = double_check or DoubleCheckConfig()
+        return BatchedDoctorPolicy(
+            model, normalization, config.discount, target_returns, replace(check), seed
+        )
