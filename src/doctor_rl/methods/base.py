@@ -5,6 +5,7 @@ ask the registry (:mod:`doctor_rl.methods`) instead of comparing method names.""
 
 from __future__ import annotations
 
+import copy
 from abc import ABC, abstractmethod
 from typing import Any, ClassVar
 
@@ -35,6 +36,24 @@ def adamw(parameters: Any, config: TrainConfig) -> torch.optim.AdamW:
         weight_decay=config.weight_decay,
         fused=fused(config),
     )
+
+
+def with_value_head(model: Any, config: TrainConfig) -> tuple[nn.Module, Optimizers]:
+    """The EMA target and the optimizers of a model with a ``transformer`` and a
+    ``value_head`` (Doctor, dt_check): AdamW for the first, Adam for the head (paper D.2).
+    The target only ever runs under no_grad for the bootstrap: eval mode, so that pass
+    draws no dropout (noisy TD targets, and a third of the step's cost at width 512)."""
+    target = copy.deepcopy(model).requires_grad_(False).eval()
+    optimizers: Optimizers = {
+        "transformer": adamw(model.transformer.parameters(), config),
+        "value_head": torch.optim.Adam(
+            model.value_head.parameters(),
+            lr=config.value_lr,
+            weight_decay=config.value_weight_decay,
+            fused=fused(config),
+        ),
+    }
+    return target, optimizers
 
 
 class Method(ABC):

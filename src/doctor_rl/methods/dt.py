@@ -2,12 +2,9 @@
 
 from __future__ import annotations
 
-import copy
-from dataclasses import replace
 from typing import Any, ClassVar
 
 import numpy as np
-import torch
 from torch import Tensor, nn
 
 from doctor_rl.baselines.dt import BatchedDTPolicy, DecisionTransformer, dt_loss
@@ -16,7 +13,7 @@ from doctor_rl.config import ModelConfig, RuntimeConfig, TrainConfig
 from doctor_rl.data.normalization import Normalization
 from doctor_rl.doctor import ema_update
 from doctor_rl.double_check import BatchedDoctorPolicy, DoubleCheckConfig
-from doctor_rl.methods.base import Method, Optimizers, adamw, fused
+from doctor_rl.methods.base import Method, Optimizers, adamw, with_value_head
 
 
 class DTMethod(Method):
@@ -87,16 +84,7 @@ class DTCheckMethod(DTMethod):
         self, config: TrainConfig, obs_dim: int, act_dim: int, context: int
     ) -> tuple[nn.Module, nn.Module | None, Optimizers]:
         model = CheckedDT(obs_dim, act_dim, context, config.model)
-        target = copy.deepcopy(model).requires_grad_(False).eval()
-        optimizers: Optimizers = {
-            "transformer": adamw(model.transformer.parameters(), config),
-            "value_head": torch.optim.Adam(
-                model.value_head.parameters(),
-                lr=config.value_lr,
-                weight_decay=config.value_weight_decay,
-                fused=fused(config),
-            ),
-        }
+        target, optimizers = with_value_head(model, config)
         return model, target, optimizers
 
     def loss(
@@ -129,5 +117,5 @@ class DTCheckMethod(DTMethod):
         assert isinstance(model, CheckedDT)
         check = double_check or DoubleCheckConfig()
         return BatchedDoctorPolicy(
-            model, normalization, config.discount, target_returns, replace(check), seed
+            model, normalization, config.discount, target_returns, check, seed
         )

@@ -3,7 +3,6 @@ and reconstruction loss, no TD term, acting with its single return token)."""
 
 from __future__ import annotations
 
-import copy
 from dataclasses import replace
 from typing import Any, ClassVar
 
@@ -15,7 +14,7 @@ from doctor_rl.config import TrainConfig
 from doctor_rl.data.normalization import Normalization
 from doctor_rl.doctor import Doctor, ema_update, joint_loss
 from doctor_rl.double_check import BatchedDoctorPolicy, DoubleCheckConfig
-from doctor_rl.methods.base import Method, Optimizers, adamw, fused
+from doctor_rl.methods.base import Method, Optimizers, with_value_head
 
 
 class DoctorMethod(Method):
@@ -28,19 +27,7 @@ class DoctorMethod(Method):
         self, config: TrainConfig, obs_dim: int, act_dim: int, context: int
     ) -> tuple[nn.Module, nn.Module | None, Optimizers]:
         doctor = Doctor(obs_dim, act_dim, context, config.model, config.value_design)
-        # The EMA target only ever runs under no_grad for the bootstrap: eval mode, so
-        # that pass draws no dropout (noisy TD targets, and a third of the step's cost at
-        # width 512).
-        target = copy.deepcopy(doctor).requires_grad_(False).eval()
-        optimizers: Optimizers = {
-            "transformer": adamw(doctor.transformer.parameters(), config),
-            "value_head": torch.optim.Adam(
-                doctor.value_head.parameters(),
-                lr=config.value_lr,
-                weight_decay=config.value_weight_decay,
-                fused=fused(config),
-            ),
-        }
+        target, optimizers = with_value_head(doctor, config)
         return doctor, target, optimizers
 
     def loss(
