@@ -42,6 +42,10 @@ def main() -> None:
                 f"{path}: its run trained on {other['dataset']['content_hash'][:12]}…, "
                 f"{args.cell}'s on {cell['dataset']['training_split_hash'][:12]}…: not one model"
             )
+        # (a later version's config may add fields, at their defaults)
+        differ = sorted(k for k in cell["config"] if other["config"].get(k) != cell["config"][k])
+        if differ:
+            raise SystemExit(f"{path}: its run's config differs from {args.cell}'s in {differ}")
     fraction, history, factor = args.setting.split(",")
     chosen: dict[str, Any] | None = next(
         (
