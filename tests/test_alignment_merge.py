@@ -151,11 +151,14 @@ def test_the_literature_grid_and_radt_error_survive_a_merge(tmp_path: Path) -> N
     expected = literature_metrics(
         kinds, group["targets"], achieved, reference.min_score, reference.max_score
     )
-    assert group["literature"] == pytest.approx(expected)
+    assert group["literature"].keys() == expected.keys()
+    for key, value in expected.items():
+        assert group["literature"][key] == pytest.approx(value), key
     assert "RADT error inside" in (tmp_path / "both" / "alignment.md").read_text()
     out = tmp_path / "merged"
     paths = [str(tmp_path / s / "alignment.json") for s in ("s1", "s0")]
     result = CliRunner().invoke(app, ["experiment", "alignment-merge", *paths, "--out", str(out)])
     assert result.exit_code == 0, result.output
     (merged,) = json.loads((out / "alignment.json").read_text())["groups"]
-    assert merged["literature"] == pytest.approx(group["literature"])
+    for key, value in group["literature"].items():
+        assert merged["literature"][key] == pytest.approx(value), key

@@ -67,7 +67,10 @@ def test_two_cell_benchmark_and_report(maze_data: Path, tmp_path: Path) -> None:
     empty = runner.invoke(app, ["report", str(tmp_path / "nothing")])
     assert empty.exit_code == 2 and "no cell results" in empty.output
     unknown = runner.invoke(app, ["benchmark", "--methods", "ppo", "--out", str(out), *FAST])
-    assert unknown.exit_code == 2 and "method must be one of doctor, mtm, dt, iql" in unknown.output
+    assert (
+        unknown.exit_code == 2
+        and "method must be one of doctor, mtm, dt, dt_check, iql" in unknown.output
+    )
     # --dry-run says where each cell stands, from the files alone, and runs nothing.
     plan = runner.invoke(
         app, ["benchmark", "--methods", "doctor,mtm,dt", "--out", str(out), *FAST, "--dry-run"]
@@ -362,6 +365,8 @@ def test_compute_table_has_every_row(tmp_path: Path) -> None:
         ("doctor", "inference step", "N = 4"), ("doctor", "inference step", "N = 1"),
         ("mtm", "train step", 16), ("mtm", "train step", 8), ("mtm", "inference step", "–"),
         ("dt", "train step", 16), ("dt", "train step", 8), ("dt", "inference step", "–"),
+        ("dt_check", "train step", 16), ("dt_check", "train step", 8),
+        ("dt_check", "inference step", "N = 4"), ("dt_check", "inference step", "N = 1"),
     }  # fmt: skip
     assert all(r["mean_ms"] > 0 for r in summary["rows"])
     assert "| doctor | inference step | N = 4 |" in (tmp_path / "compute.md").read_text()
