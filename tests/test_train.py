@@ -518,7 +518,6 @@ def test_the_ordering_term_trains_the_return_tokens_effect_not_q(
     and a step down the term's gradient lowers it (actions proposed under a raised return
     token get a higher q relative to the data token's). Off, it draws no random numbers."""
     from doctor_rl.doctor import order_loss
-    from doctor_rl.methods import get_method
 
     grads = {}
     for weight in (0.0, 1.0):
@@ -526,7 +525,7 @@ def test_the_ordering_term_trains_the_return_tokens_effect_not_q(
         trainer.model.eval()  # no dropout: the two runs differ only by the term
         batch = batch_to_tensors(trainer.sampler.sample(32), trainer.normalization)
         visible = torch.from_numpy(inference_view(trainer.context, 2))
-        method = get_method("doctor")
+        method = trainer.method
         torch.manual_seed(5)
         state = torch.get_rng_state()
         losses = method.loss(

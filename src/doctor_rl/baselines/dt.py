@@ -45,20 +45,30 @@ class DecisionTransformer(nn.Module):
         self, returns: Tensor, states: Tensor, actions: Tensor, timesteps: Tensor
     ) -> Tensor:
         """Predicted actions (B, K, act_dim), each from its state token."""
+        embedded = self.embed_return(fed_return_tokens(returns, timesteps, self.config)[..., None])
+        return torch.tanh(
+            self.action_head(self.state_outputs(embedded, states, actions, timesteps))
+        )
+
+    def state_outputs(
+        self, return_tokens: Tensor, states: Tensor, actions: Tensor, timesteps: Tensor
+    ) -> Tensor:
+        """(B, K, width): the causal blocks' outputs at the state tokens, for the return
+        tokens' embeddings ``return_tokens`` (B, K, width) and the steps' states and
+        actions (each with its timestep embedding added)."""
         batch, steps = states.shape[:2]
         time = self.timestep_embedding(timesteps.clamp(0, self.config.max_timestep))
         tokens = torch.stack(
             [
-                self.embed_return(fed_return_tokens(returns, timesteps, self.config)[..., None])
-                + time,
+                return_tokens + time,
                 self.embed_state(states) + time,
                 self.embed_action(actions) + time,
             ],
             dim=2,
         ).reshape(batch, NUM_MODALITIES * steps, -1)
         hidden = self.final_norm(run_blocks(self.blocks, self.embed_norm(tokens), causal=True))
-        hidden = hidden.reshape(batch, steps, NUM_MODALITIES, -1)[:, :, STATE]
-        return torch.tanh(self.action_head(hidden))
+        outputs: Tensor = hidden.reshape(batch, steps, NUM_MODALITIES, -1)[:, :, STATE]
+        return outputs
 
 
 def dt_loss(model: DecisionTransformer, batch: dict[str, Tensor]) -> dict[str, Tensor]:

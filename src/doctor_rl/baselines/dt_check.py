@@ -17,10 +17,9 @@ from __future__ import annotations
 import torch
 from torch import Tensor, nn
 
-from doctor_rl.baselines.dt import DecisionTransformer
+from doctor_rl.baselines.dt import DecisionTransformer, dt_loss
 from doctor_rl.config import ModelConfig, TrainConfig
 from doctor_rl.doctor import Doctor, shifted_window, window_td
-from doctor_rl.model import NUM_MODALITIES, STATE, run_blocks
 from doctor_rl.value import ValueHead
 
 
@@ -35,19 +34,8 @@ class ValuePassDT(DecisionTransformer):
     def value_latents(self, states: Tensor, actions: Tensor, timesteps: Tensor) -> Tensor:
         """(B, K, width): the state tokens' outputs with every return token replaced by
         ``blind_return``; causal, so position t sees ``s_≤t, a_<t`` and no return."""
-        batch, steps = states.shape[:2]
-        time = self.timestep_embedding(timesteps.clamp(0, self.config.max_timestep))
-        tokens = torch.stack(
-            [
-                self.blind_return.expand(batch, steps, -1) + time,
-                self.embed_state(states) + time,
-                self.embed_action(actions) + time,
-            ],
-            dim=2,
-        ).reshape(batch, NUM_MODALITIES * steps, -1)
-        hidden = self.final_norm(run_blocks(self.blocks, self.embed_norm(tokens), causal=True))
-        latents: Tensor = hidden.reshape(batch, steps, NUM_MODALITIES, -1)[:, :, STATE]
-        return latents
+        blind = self.blind_return.expand(*states.shape[:2], -1)
+        return self.state_outputs(blind, states, actions, timesteps)
 
     def predict_at(
         self,
@@ -67,9 +55,11 @@ class ValuePassDT(DecisionTransformer):
 class CheckedDT(Doctor):
     """:class:`ValuePassDT` and Doctor's ``causal`` value head."""
 
+    transformer: ValuePassDT  # type: ignore[assignment]
+
     def __init__(self, obs_dim: int, act_dim: int, context: int, model: ModelConfig):
         nn.Module.__init__(self)
-        self.transformer = ValuePassDT(obs_dim, act_dim, context, model)  # type: ignore[assignment]
+        self.transformer = ValuePassDT(obs_dim, act_dim, context, model)
         self.value_head = ValueHead("causal", model.width, act_dim, model.value_width)
 
 
@@ -81,23 +71,15 @@ def dt_check_loss(
     expectile: float,
     td_unit: float,
 ) -> dict[str, Tensor]:
-    """DT's action MSE plus ``td_weight`` × Eq. 5 / ``td_unit`` on the value pass."""
-    returns, states = batch["returns_to_go"], batch["states"]
-    actions, timesteps, valid = batch["actions"], batch["timesteps"], batch["mask"].float()
-    predicted = model.transformer(returns, states, actions, timesteps)
-    error = (predicted.float() - actions).square().mean(-1)
-    recon = (error * valid).sum() / valid.sum().clamp(min=1)
+    """DT's action MSE (:func:`~doctor_rl.baselines.dt.dt_loss`) plus ``td_weight`` ×
+    Eq. 5 / ``td_unit`` on the value pass."""
+    states, actions, timesteps = batch["states"], batch["actions"], batch["timesteps"]
+    losses = dt_loss(model.transformer, batch)
     latents = model.transformer.value_latents(states, actions, timesteps)
     with torch.no_grad():
         next_latents = target.transformer.value_latents(*shifted_window(batch)[1:])
     temporal = window_td(model, target, batch, latents, next_latents, config, expectile)
-    td = temporal["td"] / td_unit
-    zero = torch.zeros((), device=recon.device)
-    return {
-        "loss": recon + config.td_weight * td,
-        "recon_action": recon.detach(),
-        "recon_return": zero,
-        "recon_state": zero,
-        "td": td,
-        "q_mean": temporal["q_mean"].detach(),
-    }
+    losses["td"] = temporal["td"] / td_unit
+    losses["q_mean"] = temporal["q_mean"].detach()
+    losses["loss"] = losses["loss"] + config.td_weight * losses["td"]
+    return losses

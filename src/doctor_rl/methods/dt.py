@@ -11,9 +11,8 @@ from doctor_rl.baselines.dt import BatchedDTPolicy, DecisionTransformer, dt_loss
 from doctor_rl.baselines.dt_check import CheckedDT, dt_check_loss
 from doctor_rl.config import ModelConfig, RuntimeConfig, TrainConfig
 from doctor_rl.data.normalization import Normalization
-from doctor_rl.doctor import ema_update
-from doctor_rl.double_check import BatchedDoctorPolicy, DoubleCheckConfig
 from doctor_rl.methods.base import Method, Optimizers, adamw, with_value_head
+from doctor_rl.methods.masked import DoctorMethod
 
 
 class DTMethod(Method):
@@ -101,21 +100,6 @@ class DTCheckMethod(DTMethod):
         unit = normalization.td_loss_unit(config.td_normalization)
         return dt_check_loss(model, target, batch, config, expectile, unit)
 
-    def after_step(self, model: nn.Module, target: nn.Module | None, config: TrainConfig) -> None:
-        assert isinstance(model, CheckedDT) and isinstance(target, CheckedDT)
-        ema_update(target, model, config.target_ema)
-
-    def policy(  # type: ignore[override]
-        self,
-        model: nn.Module,
-        normalization: Normalization,
-        config: TrainConfig,
-        target_returns: np.ndarray,
-        double_check: Any,
-        seed: int,
-    ) -> BatchedDoctorPolicy:
-        assert isinstance(model, CheckedDT)
-        check = double_check or DoubleCheckConfig()
-        return BatchedDoctorPolicy(
-            model, normalization, config.discount, target_returns, check, seed
-        )
+    # CheckedDT is a Doctor: its EMA update and its double-check policy are Doctor's.
+    after_step = DoctorMethod.after_step
+    policy = DoctorMethod.policy  # type: ignore[assignment]
