@@ -153,6 +153,13 @@ TaskOpt = Annotated[
 ]
 
 ThreadsOpt = Annotated[int | None, typer.Option(help="torch threads.")]
+TDStepsOpt = Annotated[
+    int | None,
+    typer.Option(
+        help="n of Doctor's n-step TD target: the data's rewards of n steps, then the "
+        "target's q (default 1000: the return-to-go on episodes of ≤ 1000 steps; 1: Eq. 5)."
+    ),
+]
 
 
 MaskRatiosOpt = Annotated[

@@ -13,6 +13,7 @@ from doctor_rl.cli._common import (
     MaskRatiosOpt,
     ReconWeightsOpt,
     ReturnTokenOpt,
+    TDStepsOpt,
     ThreadsOpt,
     _clean_errors,
     _floats,
@@ -107,13 +108,7 @@ def experiment_alignment(
         float | None,
         typer.Option(help="Doctor's TD expectile ν (paper: 0.7 gym, 0.9 Maze2D, 0.8 Adroit)."),
     ] = None,
-    td_steps: Annotated[
-        int | None,
-        typer.Option(
-            help="n of Doctor's n-step TD target: the data's rewards of n steps, then the "
-            "target's q (default 1000: the return-to-go on episodes of ≤ 1000 steps; 1: Eq. 5)."
-        ),
-    ] = None,
+    td_steps: TDStepsOpt = None,
     order_weight: Annotated[
         float | None,
         typer.Option(

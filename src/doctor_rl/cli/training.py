@@ -13,6 +13,7 @@ from doctor_rl.cli._common import (
     MaskRatiosOpt,
     ReconWeightsOpt,
     ReturnTokenOpt,
+    TDStepsOpt,
     _clean_errors,
     app,
     masking_overrides,
@@ -53,13 +54,7 @@ def train(
     steps: Annotated[int | None, typer.Option(help="Override the preset's step count.")] = None,
     discount: Annotated[float | None, typer.Option(help="Override γ.")] = None,
     value_design: Annotated[str | None, typer.Option(help="causal, paper or iql.")] = None,
-    td_steps: Annotated[
-        int | None,
-        typer.Option(
-            help="n of Doctor's n-step TD target: the data's rewards of n steps, then the "
-            "target's q (default 1000: the return-to-go on episodes of ≤ 1000 steps; 1: Eq. 5)."
-        ),
-    ] = None,
+    td_steps: TDStepsOpt = None,
     bf16: Annotated[bool | None, typer.Option("--bf16/--no-bf16", help="bf16 autocast.")] = None,
     threads: Annotated[int | None, typer.Option(help="torch threads.")] = None,
     device: Annotated[
