@@ -11,8 +11,8 @@ import pytest
 from typer.testing import CliRunner
 
 from doctor_rl import cli
-from doctor_rl.cli import app
-from doctor_rl.cli._common import _AT_LEAST
+from doctor_rl.cli import app, options
+from doctor_rl.cli.options import _AT_LEAST
 from doctor_rl.double_check import DoubleCheckConfig
 
 
@@ -79,15 +79,15 @@ def test_every_command_is_guarded_and_every_int_option_has_a_minimum() -> None:
         (["finetune", "RUN", "--beta", "nan", "--out", "OUT"], "--beta must be a finite number"),
         (
             ["experiment", "alignment", "--value-design", "typo", "--out", "OUT"],
-            "value_design must be one of causal, paper, iql, got 'typo'",
+            "--value-design must be one of causal, paper, iql, got 'typo'",
         ),
         (
             ["experiment", "alignment", "--expectile", "1.5", "--out", "OUT"],
-            "expectile must be in (0, 1) or None, got 1.5",
+            "--expectile must be in (0, 1), got 1.5",
         ),
         (
             ["experiment", "alignment", "--candidate-history", "all", "--out", "OUT"],
-            "candidate_history must be one of the registered windows current",
+            "--candidate-history must be one of current",
         ),
         (["benchmark", "--seeds", "0", "--out", "OUT"], "--seeds must be at least 1, got 0"),
         (
@@ -98,20 +98,20 @@ def test_every_command_is_guarded_and_every_int_option_has_a_minimum() -> None:
         (["train", "--task", "maze2d-umaze", "--out", ""], "--out must not be empty"),
         (
             ["train", "--mask-ratios", "1.0,all", "--out", "OUT"],
-            "--mask-ratios must be comma-separated numbers, got '1.0,all'",
+            "--mask-ratios must be a number, got 'all'",
         ),
-        (["train", "--mask-ratios", "0", "--out", "OUT"], "mask_ratios must be keep ratios"),
+        (["train", "--mask-ratios", "0", "--out", "OUT"], "--mask-ratios must be in (0, 1], got 0"),
         (
             ["benchmark", "--return-token", "pace", "--out", "OUT"],
-            "model.return_token must be 'return_to_go' or 'average', got 'pace'",
+            "--return-token must be one of return_to_go, average, got 'pace'",
         ),
         (
             ["train", "--return-token", "pace", "--out", "OUT"],
-            "model.return_token must be 'return_to_go' or 'average', got 'pace'",
+            "--return-token must be one of return_to_go, average, got 'pace'",
         ),
         (
             ["experiment", "alignment", "--return-token", "", "--out", "OUT"],
-            "model.return_token must be 'return_to_go' or 'average', got ''",
+            "--return-token must be one of return_to_go, average, got ''",
         ),
         (
             ["benchmark", "--recon-weights", "0,1", "--out", "OUT"],
@@ -124,6 +124,64 @@ def test_every_command_is_guarded_and_every_int_option_has_a_minimum() -> None:
         (
             ["train", "--task", "maze2d-umaze", "--dataset", " ", "--out", "OUT"],
             "--dataset must not be empty",
+        ),
+        # issue 40: every option on every path, lists item by item, upper bounds, choices
+        (
+            ["benchmark", "--preset", "cpuu", "--dry-run"],
+            "--preset must be one of paper, cpu, tiny",
+        ),
+        (["benchmark", "--tasks", ",", "--dry-run"], "--tasks lists nothing, got ','"),
+        (
+            ["benchmark", "--tasks", "maze2d-umaze,hopper-mediun", "--dry-run"],
+            "--tasks must be one of",
+        ),
+        (["benchmark", "--methods", "doctor,iqll", "--dry-run"], "got 'iqll'"),
+        (["benchmark", "--executor", "slurm", "--dry-run"], "--executor must be one of local, ray"),
+        (
+            ["experiment", "alignment", "--targets", "nan,1", "--out", "OUT"],
+            "--targets must be a finite number, got nan",
+        ),
+        (
+            ["experiment", "alignment", "--targets", "a,b", "--out", "OUT"],
+            "--targets must be a number, got 'a'",
+        ),
+        (
+            ["experiment", "alignment", "--num-candidates", "64,2.5", "--out", "OUT"],
+            "--num-candidates must be a whole number, got '2.5'",
+        ),
+        (
+            ["experiment", "alignment", "--remove-top", "0,100", "--out", "OUT"],
+            "--remove-top must be in [0, 100), got 100",
+        ),
+        (["experiment", "alignment", "--grid", "log", "--out", "OUT"], "--grid must be one of"),
+        (
+            ["experiment", "alignment", "--discount", "1.5", "--out", "OUT"],
+            "--discount must be in (0, 1], got 1.5",
+        ),
+        (
+            ["eval", "RUN", "--target-return", "1", "--seed", str(2**70)],
+            f"--seed must be at most {2**32 - 1}, got {2**70}",
+        ),
+        (
+            ["train", "--task", "maze2d-umaze", "--steps", str(2**40), "--out", "OUT"],
+            f"--steps must be at most {2**31 - 1}",
+        ),
+        (["train", "--task", "maze2d-umazee", "--out", "OUT"], "--task must be one of"),
+        (["train", "--method", "ppo", "--out", "OUT"], "--method must be one of doctor, mtm"),
+        (["eval", "RUN", "--target-return", "1", "--mode", "best"], "--mode must be one of"),
+        (
+            ["experiment", "online", "--explore", "max,greedy", "--out", "OUT"],
+            "--explore must be one of boltzmann, max, single, got 'greedy'",
+        ),
+        (
+            ["experiment", "compute", "--batch-sizes", "1e3,0", "--out", "OUT"],
+            "--batch-sizes must be at least 1, got 0",
+        ),
+        (["train", "--device", "cuda:7", "--out", "OUT"], "--device 'cuda:7'"),
+        (["train", "--device", "gpu", "--out", "OUT"], "--device 'gpu' is not a torch device"),
+        (
+            ["finetune", "RUN", "--top-fraction", "0", "--out", "OUT"],
+            "--top-fraction must be in (0, 1], got 0",
         ),
     ],
 )
@@ -156,6 +214,29 @@ def test_bad_numbers_are_refused_in_one_line_and_leave_nothing(
 def test_double_check_config_refuses_bad_values(field: str, value: object, allowed: str) -> None:
     with pytest.raises(ValueError, match=f"DoubleCheckConfig.{field} must be {allowed}"):
         DoubleCheckConfig(**{field: value})  # type: ignore[arg-type]
+
+
+def test_every_text_option_has_a_rule() -> None:
+    """A text option is an enumeration, a list, a name that must not be empty, a device,
+    or declared free text: a new one cannot reach a command unchecked."""
+    for name, callback in _commands():
+        hints = typing.get_type_hints(getattr(callback, "__wrapped__", callback))
+        for option, hint in hints.items():
+            if option != "return" and (hint is str or str in typing.get_args(hint)):
+                ruled = (options._CHOICES, options._LISTS, options._LIST_IN, options._NOT_EMPTY)
+                assert any(option in rules for rules in ruled) or option in (
+                    *options.FREE_TEXT,
+                    "device",
+                ), f"{' '.join(name)} --{option}: no rule in doctor_rl.cli.options"
+
+
+def test_every_enumeration_refuses_a_value_it_does_not_have() -> None:
+    for _, callback in _commands():
+        function = getattr(callback, "__wrapped__", callback)
+        for option in typing.get_type_hints(function):
+            if option in options._CHOICES:
+                with pytest.raises(ValueError, match=f"{options.flag(option)} must be one of"):
+                    options.check_options({option: "no-such-value"}, function.__name__)
 
 
 def test_check_options_lets_good_values_through() -> None:

@@ -31,6 +31,7 @@ LAYERS: list[tuple[str, set[str]]] = [
         "model",
         {
             "doctor_rl.config",
+            "doctor_rl.runtime_config",
             "doctor_rl.model",
             "doctor_rl.value",
             "doctor_rl.doctor",

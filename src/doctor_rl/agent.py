@@ -86,7 +86,10 @@ class Agent:
     def resolve_target(self, target_return: float | None, target_score: float | None) -> float:
         if (target_return is None) == (target_score is None):
             raise ValueError("give exactly one of target_return and target_score")
-        return target_return if target_return is not None else self.target_from_score(target_score)  # type: ignore[arg-type]
+        if target_return is not None:
+            return self.task.check_target_return(target_return, "target_return")
+        target = self.target_from_score(target_score)  # type: ignore[arg-type]
+        return self.task.check_target_return(target, f"target_score {target_score:g} (return)")
 
     def batched_policy(
         self,

@@ -15,7 +15,18 @@ from pathlib import Path
 from typing import Any, Literal, get_args
 
 from doctor_rl.files import write_json
-from doctor_rl.records import RecordError, from_record, read_json_object
+from doctor_rl.records import (
+    COUNT_MAX,
+    SEED_MAX,
+    RecordError,
+    from_record,
+    read_json_object,
+    require_int,
+    require_real,
+)
+from doctor_rl.runtime_config import RESUME_MAY_CHANGE as RESUME_MAY_CHANGE
+from doctor_rl.runtime_config import RUNTIME_FIELDS as RUNTIME_FIELDS
+from doctor_rl.runtime_config import RuntimeConfig as RuntimeConfig
 from doctor_rl.tasks import Family, get_task
 
 Method = Literal["doctor", "mtm", "dt", "dt_check"]
@@ -31,6 +42,12 @@ RETIRED_FIELDS = {
     "inference_mask_prob": "masking is MTM's AUTO_MASK on every batch since 0.2 "
     "(mask_ratios are keep ratios, mask_mode_weights the modes)",
 }
+
+# Upper bounds of the sizes (doctor_rl.records.require_int): beyond them a model does not
+# fit in any machine's memory, and a window of CONTEXT_MAX steps is 400× the paper's.
+WIDTH_MAX = 65_536
+LAYERS_MAX = 1024
+CONTEXT_MAX = 4096
 
 # Paper D.2: context length and expectile per task family.
 CONTEXT_BY_FAMILY: dict[Family, int] = {"locomotion": 4, "maze2d": 10, "adroit": 12}
@@ -69,6 +86,15 @@ class ModelConfig:
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, int) or value < 1:
                 raise ValueError(f"model.{name} must be a positive integer, got {value!r}")
+        for name, most in (
+            ("width", WIDTH_MAX),
+            ("value_width", WIDTH_MAX),
+            ("encoder_layers", LAYERS_MAX),
+            ("decoder_layers", LAYERS_MAX),
+            ("heads", WIDTH_MAX),
+            ("max_timestep", COUNT_MAX),
+        ):
+            require_int(f"model.{name}", getattr(self, name), 1, most)
         if self.width % self.heads:
             raise ValueError(
                 f"model.width ({self.width}) must be a multiple of model.heads ({self.heads})"
@@ -85,43 +111,6 @@ class ModelConfig:
     def token_horizon(self) -> int | None:
         """H of the average token (None: the return-to-go token)."""
         return self.max_timestep if self.return_token == "average" else None
-
-
-@dataclass
-class RuntimeConfig:
-    """How a run is executed, saved and logged, apart from what it learns. ``threads``,
-    ``keep_checkpoints``, ``log_every`` and ``tensorboard`` may change when a run is
-    resumed; ``device`` and ``bf16`` change the arithmetic, and ``checkpoint_every``
-    where a resume can start, so those stay as the run began."""
-
-    device: str = "cpu"  # torch device; bit-identical resume is only promised on CPU
-    threads: int | None = None  # torch threads; None: torch's default
-    bf16: bool = True  # bf16 autocast on CPU (1.5–2× faster at width 512 here)
-    checkpoint_every: int = 1000  # steps between checkpoints (and one at the end)
-    # Newest checkpoints a run keeps (older ones are deleted as new ones are saved);
-    # 0 keeps every one (the benchmark does: it evaluates each for its learning curves).
-    keep_checkpoints: int = 3
-    log_every: int = 50  # steps between CSV / TensorBoard rows
-    tensorboard: bool = False  # also write TensorBoard logs (needs the tensorboard extra)
-
-    def __post_init__(self) -> None:
-        for name in ("checkpoint_every", "log_every"):
-            value = getattr(self, name)
-            if isinstance(value, bool) or not isinstance(value, int) or value < 1:
-                raise ValueError(f"runtime.{name} must be a positive integer, got {value!r}")
-        keep = self.keep_checkpoints
-        if isinstance(keep, bool) or not isinstance(keep, int) or keep < 0:
-            raise ValueError(
-                f"runtime.keep_checkpoints must be 0 (keep all) or a positive integer, got {keep!r}"
-            )
-        if self.threads is not None and self.threads < 1:
-            raise ValueError(
-                f"runtime.threads must be a positive integer or None, got {self.threads!r}"
-            )
-
-
-RUNTIME_FIELDS = tuple(f.name for f in dataclasses.fields(RuntimeConfig))
-RESUME_MAY_CHANGE = ("threads", "keep_checkpoints", "log_every", "tensorboard")
 
 
 @dataclass
@@ -248,6 +237,32 @@ class TrainConfig:
             value = getattr(self, name)
             if not (math.isfinite(value) and value > 0):
                 raise ValueError(f"{name} must be a finite positive number, got {value!r}")
+        self._check_ranges()
+
+    def _check_ranges(self) -> None:
+        """The fields the checks above leave open: bounds above the counts, the rates and
+        decays, the window length (a negative one reached ``torch.zeros`` in ``eval``)."""
+        if not isinstance(self.task, str) or not self.task.strip():
+            raise ValueError(f"task must be a task name, got {self.task!r}")
+        if self.dataset is not None and (
+            not isinstance(self.dataset, str) or not self.dataset.strip()
+        ):
+            raise ValueError(f"dataset must be a dataset spec or null, got {self.dataset!r}")
+        if self.context is not None:
+            require_int("context", self.context, 1, CONTEXT_MAX)
+        for name in ("batch_size", "steps", "td_steps"):
+            require_int(name, getattr(self, name))
+        require_int("warmup_steps", self.warmup_steps, 0)
+        require_int("seed", self.seed, 0, SEED_MAX)
+        require_real("lr_floor", self.lr_floor, 0.0, 1.0)
+        require_real("target_ema", self.target_ema, 0.0, 1.0, low_open=True)
+        for name in ("weight_decay", "value_weight_decay"):
+            require_real(name, getattr(self, name), 0.0)
+        require_real("state_std_floor", self.state_std_floor, 0.0, low_open=True)
+        for index, beta in enumerate(self.betas):
+            require_real(f"betas[{index}]", beta, 0.0, 1.0, high_open=True)
+        for index, weight in enumerate(self.mask_mode_weights):
+            require_real(f"mask_mode_weights[{index}]", weight, 0.0)
 
     def resolved_context(self) -> int:
         return self.context or CONTEXT_BY_FAMILY[get_task(self.task).family]

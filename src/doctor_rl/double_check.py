@@ -53,6 +53,10 @@ __all__ = [
 ]
 
 
+# More candidates than this are one state's batch no machine holds (N × K × 3 tokens).
+CANDIDATES_MAX = 65_536
+
+
 @dataclass(frozen=True)
 class DoubleCheckConfig:
     num_candidates: int = 300  # N (paper: 300); 1 turns the double check off (MTM's evaluation)
@@ -84,8 +88,14 @@ class DoubleCheckConfig:
 
         selection_rule(self.mode)  # refuses an unknown rule, naming the registered ones
         candidate_windows(self.candidate_history)  # refuses an unknown name, naming the known
-        if isinstance(self.num_candidates, bool) or self.num_candidates < 1:
-            refuse("num_candidates", self.num_candidates, "an integer ≥ 1")
+        if (
+            isinstance(self.num_candidates, bool)
+            or not isinstance(self.num_candidates, int)
+            or not 1 <= self.num_candidates <= CANDIDATES_MAX
+        ):
+            refuse(
+                "num_candidates", self.num_candidates, f"an integer ≥ 1 (and ≤ {CANDIDATES_MAX})"
+            )
         if self.return_window is not None and not (
             math.isfinite(self.return_window) and self.return_window > 0
         ):

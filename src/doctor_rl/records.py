@@ -152,4 +152,45 @@ def from_record(
         raise RecordError(f"{where}: {exc}") from None
 
 
-__all__ = ["RecordError", "from_record", "read_json_object"]
+# Above this a count is no count a run can use (a torch / NumPy index overflows first).
+COUNT_MAX = 2**31 - 1
+SEED_MAX = 2**32 - 1  # NumPy's legacy seeding and Gymnasium's reset take at most this
+
+
+def require_int(name: str, value: Any, least: int = 1, most: int = COUNT_MAX) -> None:
+    """Refuse ``value`` unless it is an integer in [least, most], naming ``name``."""
+    if isinstance(value, bool) or not isinstance(value, int) or not least <= value <= most:
+        raise ValueError(f"{name} must be an integer in [{least}, {most}], got {value!r}")
+
+
+def require_real(
+    name: str,
+    value: Any,
+    low: float = -math.inf,
+    high: float = math.inf,
+    *,
+    low_open: bool = False,
+    high_open: bool = False,
+) -> None:
+    """Refuse ``value`` unless it is a finite number in the interval, naming ``name``."""
+    ok = (
+        isinstance(value, int | float)
+        and not isinstance(value, bool)
+        and math.isfinite(value)
+        and (value > low if low_open else value >= low)
+        and (value < high if high_open else value <= high)
+    )
+    if not ok:
+        interval = f"{'(' if low_open else '['}{low:g}, {high:g}{')' if high_open else ']'}"
+        raise ValueError(f"{name} must be a finite number in {interval}, got {value!r}")
+
+
+__all__ = [
+    "COUNT_MAX",
+    "SEED_MAX",
+    "RecordError",
+    "from_record",
+    "read_json_object",
+    "require_int",
+    "require_real",
+]

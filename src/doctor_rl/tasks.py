@@ -18,6 +18,7 @@ This module is plain data: it imports neither Gymnasium nor torch.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from typing import Any, Literal
@@ -78,6 +79,24 @@ class Task:
                 raise ValueError(f"task {self.name} has no local reference scores")
             return self.local_reference
         return self.d4rl_reference
+
+    def check_target_return(self, value: float, option: str = "target return") -> float:
+        """Refuse a target return no policy on this task comes near: more than
+        ``TARGET_MARGIN`` × the largest reference score (|min| or |max|) away from zero.
+        Far beyond what the data holds is a question the paper asks (up to 3× its best
+        return); 1e308 drives MuJoCo unstable ("Nan, Inf or huge value in CTRL")."""
+        ref = self.reference()
+        bound = TARGET_MARGIN * max(abs(ref.min_score), abs(ref.max_score))
+        if not math.isfinite(value) or abs(value) > bound:
+            raise ValueError(
+                f"{option} {value:g} is far outside what {self.name} can reach: allowed "
+                f"|return| ≤ {bound:g} ({TARGET_MARGIN:g} × its largest reference score)"
+            )
+        return value
+
+
+# How far past the reference scores a target return may lie (Task.check_target_return).
+TARGET_MARGIN = 10.0
 
 
 def _d4rl(min_score: float, max_score: float) -> ReferenceScores:

@@ -38,8 +38,9 @@ from doctor_rl.data.dataset import EpisodeDataset
 from doctor_rl.data.normalization import Normalization
 from doctor_rl.files import write_json
 from doctor_rl.provenance import code_version, package_versions
-from doctor_rl.records import from_record, read_json_object
+from doctor_rl.records import SEED_MAX, from_record, read_json_object, require_int, require_real
 from doctor_rl.run_folder import check_run_task, dataset_record, read_dataset_record
+from doctor_rl.runtime_config import THREADS_MAX
 from doctor_rl.tasks import Task, get_task
 
 D3RLPY_METHODS = ("iql", "cql", "td3bc", "bc")
@@ -86,6 +87,18 @@ class BaselineConfig:
     dataset: str | None = None
     threads: int | None = None
     device: str = "cpu"
+
+    def __post_init__(self) -> None:
+        if self.method not in D3RLPY_METHODS:
+            raise ValueError(
+                f"method must be one of {', '.join(D3RLPY_METHODS)}, got {self.method!r}"
+            )
+        require_int("seed", self.seed, 0, SEED_MAX)
+        for name in ("steps", "checkpoint_every", "batch_size"):
+            require_int(name, getattr(self, name))
+        require_real("discount", self.discount, 0.0, 1.0, low_open=True)
+        if self.threads is not None:
+            require_int("threads", self.threads, 1, THREADS_MAX)
 
     def to_dict(self) -> dict[str, Any]:
         return asdict(self)

@@ -3,7 +3,6 @@ text options, and the decorator that turns bad input into one line and exit 2.""
 
 from __future__ import annotations
 
-import math
 import shutil
 from collections.abc import Callable
 from functools import wraps
@@ -12,6 +11,7 @@ from typing import Annotated, Any, TypeVar
 
 import typer
 
+from doctor_rl.cli.options import check_options, parse_list
 from doctor_rl.data.validate import DatasetError
 
 app = typer.Typer(
@@ -34,60 +34,6 @@ EXIT_BAD_INPUT = 2
 # The double check's selection rules an evaluation may ask for (boltzmann is the
 # online explorer's, set by `finetune --explore`).
 EVAL_MODES = ("alignment", "max", "random", "offset")
-
-
-# Every command's numeric options, checked by name before the command runs (one rule
-# per name, whatever the command): counts are at least 1, seeds at least 0, and every
-# float is finite. Ranges that depend on the option (a discount in (0, 1], β ≥ 0, …)
-# are checked where the value is used (TrainConfig, DoubleCheckConfig).
-_AT_LEAST = {
-    "seed": 0,
-    "first_seed": 0,
-    "warmup": 0,
-    "updates_per_episode": 0,
-    **{
-        name: 1
-        for name in (
-            "steps",
-            "seeds",
-            "episodes",
-            "eval_episodes",
-            "num_candidates",
-            "eval_num_candidates",
-            "num_targets",
-            "threads",
-            "policy_steps",
-            "checkpoint_every",
-            "dataset_steps",
-            "env_steps",
-            "eval_every",
-            "td_steps",
-            "repeats",
-        )
-    },
-}
-
-
-# Text options that name a place or a thing: an empty one would silently mean the current
-# folder (``--out ""``) or the default dataset (``--dataset ""``).
-_NOT_EMPTY = ("out", "dataset", "task", "tasks", "methods", "run", "spec")
-
-
-def check_options(options: dict[str, Any]) -> None:
-    """Refuse, in one line naming the option, a count below its minimum, a float that is
-    NaN or infinite (``--target-return nan`` would run and write NaN into a JSON), or an
-    empty folder / dataset / task name."""
-    for name, value in options.items():
-        flag = "--" + name.replace("_", "-")
-        if isinstance(value, bool) or value is None:
-            continue
-        if isinstance(value, str) and name in _NOT_EMPTY and not value.strip():
-            raise ValueError(f"{flag} must not be empty")
-        if isinstance(value, float) and not math.isfinite(value):
-            raise ValueError(f"{flag} must be a finite number, got {value}")
-        least = _AT_LEAST.get(name)
-        if isinstance(value, int) and least is not None and value < least:
-            raise ValueError(f"{flag} must be at least {least}, got {value}")
 
 
 def _would_create(out: Any) -> Path | None:
@@ -124,7 +70,7 @@ def _clean_errors(func: F) -> F:
     def wrapper(*args: Any, **kwargs: Any) -> Any:
         created = None
         try:
-            check_options(kwargs)
+            check_options(kwargs, func.__name__)
             created = _would_create(kwargs.get("out"))
             return func(*args, **kwargs)
         except DatasetError as exc:
@@ -211,5 +157,7 @@ def masking_overrides(mask_ratios: str | None, recon_weights: str | None) -> dic
     return chosen
 
 
-def _floats(text: str | None) -> list[float] | None:
-    return None if text is None else [float(v) for v in text.split(",") if v.strip()]
+def _floats(text: str | None, name: str = "targets") -> list[float] | None:
+    """The numbers of the comma-separated option ``name`` (checked by ``check_options``
+    before the command ran)."""
+    return None if text is None else [float(v) for v in parse_list(name, text, float)]

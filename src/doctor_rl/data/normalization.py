@@ -11,7 +11,14 @@ from typing import TYPE_CHECKING, Any, TypeVar
 
 import numpy as np
 
-from doctor_rl.records import RecordError, from_record, read_json_object
+from doctor_rl.records import (
+    COUNT_MAX,
+    RecordError,
+    from_record,
+    read_json_object,
+    require_int,
+    require_real,
+)
 
 if TYPE_CHECKING:
     from torch import Tensor
@@ -121,6 +128,18 @@ class Normalization:
                 raise ValueError(f"{name} must be finite and ≥ 0, got {value!r}")
         if self.max_timestep < 0:
             raise ValueError(f"max_timestep must be at least 0, got {self.max_timestep}")
+        require_int("max_timestep", self.max_timestep, 0)
+        for name in ("dataset_return_min", "dataset_return_max", "dataset_return_median"):
+            require_real(name, getattr(self, name))
+        returns = (self.dataset_return_min, self.dataset_return_median, self.dataset_return_max)
+        if not returns[0] <= returns[1] <= returns[2]:
+            raise ValueError(
+                "dataset_return_min ≤ dataset_return_median ≤ dataset_return_max must hold, "
+                f"got {', '.join(str(v) for v in returns)}"
+            )
+        for name in ("return_token_min", "return_token_max"):
+            if getattr(self, name) is not None:
+                require_real(name, getattr(self, name))
         low, high = self.return_token_min, self.return_token_max
         if (low is None) != (high is None) or (low is not None and high is not None and low > high):
             raise ValueError(
@@ -131,7 +150,7 @@ class Normalization:
         if self.return_token_horizon is not None and (
             isinstance(self.return_token_horizon, bool)
             or not isinstance(self.return_token_horizon, int)
-            or self.return_token_horizon < 1
+            or not 1 <= self.return_token_horizon <= COUNT_MAX
         ):
             raise ValueError(
                 "return_token_horizon must be a positive integer or null, "

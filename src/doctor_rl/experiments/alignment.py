@@ -73,6 +73,8 @@ def run_alignment(
     from doctor_rl.experiments.controls import selection_mode as mode_for
 
     mode = mode_for(selection_mode, target_offset)
+    for target in targets or ():  # before anything is trained
+        get_task(task).check_target_return(target, "--targets item")
     started = time.perf_counter()
     out.mkdir(parents=True, exist_ok=True)
     base = load_dataset(dataset_spec or task, task=task)

@@ -6,6 +6,10 @@ import dataclasses
 from dataclasses import dataclass
 from typing import Any, Literal
 
+from doctor_rl.double_check import CANDIDATES_MAX
+from doctor_rl.records import SEED_MAX, require_int, require_real
+from doctor_rl.runtime_config import THREADS_MAX
+
 Explore = Literal["boltzmann", "max", "single"]
 EXPLORE_RULES: tuple[Explore, ...] = ("boltzmann", "max", "single")
 
@@ -43,12 +47,26 @@ class FinetuneConfig:
         return {**saved, **free} == {**self.to_dict(), **free}
 
     def check(self) -> None:
+        """Every field against its range, naming it (the options are checked by the CLI
+        first; this is the Python API's and a resumed run's check)."""
         if self.explore not in EXPLORE_RULES:
             raise ValueError(f"explore must be one of {', '.join(EXPLORE_RULES)}: {self.explore!r}")
-        if not 0.0 < self.top_fraction <= 1.0:
-            raise ValueError(f"top_fraction must be in (0, 1], got {self.top_fraction}")
+        require_real("top_fraction", self.top_fraction, 0.0, 1.0, low_open=True)
         for name in ("env_steps", "eval_every", "eval_episodes", "checkpoint_every"):
-            if getattr(self, name) < 1:
-                raise ValueError(f"{name} must be at least 1, got {getattr(self, name)}")
-        if self.updates_per_episode < 0 or self.num_candidates < 1:
-            raise ValueError("updates_per_episode must be ≥ 0 and num_candidates ≥ 1")
+            require_int(name, getattr(self, name))
+        for name in ("num_candidates", "eval_num_candidates"):
+            require_int(name, getattr(self, name), 1, CANDIDATES_MAX)
+        require_int("updates_per_episode", self.updates_per_episode, 0)
+        for name in ("seed", "eval_seed"):
+            require_int(name, getattr(self, name), 0, SEED_MAX)
+        require_real("window_factor", self.window_factor, 0.0, low_open=True)
+        require_real("beta", self.beta, 0.0)
+        for name in ("target_return", "eval_target"):
+            if getattr(self, name) is not None:
+                require_real(name, getattr(self, name))
+        if self.batch_size is not None:
+            require_int("batch_size", self.batch_size)
+        if self.lr is not None:
+            require_real("lr", self.lr, 0.0, low_open=True)
+        if self.threads is not None:
+            require_int("threads", self.threads, 1, THREADS_MAX)

@@ -75,7 +75,9 @@ class FineTuner:
         )
         norm = self.offline.normalization
         self.target = (
-            config.target_return if config.target_return is not None else norm.dataset_return_max
+            self.offline.task.check_target_return(config.target_return, "--target-return")
+            if config.target_return is not None
+            else norm.dataset_return_max
         )
         self.eval_target = (
             config.eval_target if config.eval_target is not None else norm.dataset_return_max
