@@ -37,6 +37,7 @@ LAYERS: list[tuple[str, set[str]]] = [
             "doctor_rl.doctor",
             "doctor_rl.checkpoint",
             "doctor_rl.run_folder",
+            "doctor_rl.run_guard",
         },
     ),
     (

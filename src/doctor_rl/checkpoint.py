@@ -27,7 +27,7 @@ from safetensors.torch import load_file, save_file
 from torch import nn
 from torch.optim import Optimizer
 
-from doctor_rl.files import write_json, write_text_atomic
+from doctor_rl.files import DiskFull, disk_full, is_disk_full, write_json, write_text_atomic
 from doctor_rl.optimizer_state import optimizer_tensors, restore_optimizer
 from doctor_rl.records import RecordError, read_json_object
 
@@ -57,6 +57,32 @@ def save_checkpoint(
     folder = run_dir / "checkpoints" / checkpoint_name(step)
     tmp = folder.with_name(f".{folder.name}.tmp")
     shutil.rmtree(tmp, ignore_errors=True)
+    try:
+        _write(tmp, step, online, target, optimizers, state, extra)
+    except Exception as exc:
+        shutil.rmtree(tmp, ignore_errors=True)  # nothing that looks like a checkpoint stays
+        if is_disk_full(exc) and not isinstance(exc, DiskFull):
+            previous = latest_checkpoint(run_dir)
+            kept = f"the last checkpoint, {previous.name}, is kept" if previous else ""
+            raise disk_full(exc, f"checkpoint {folder}", kept) from exc
+        raise
+    if folder.exists():
+        shutil.rmtree(folder)
+    tmp.rename(folder)
+    write_text_atomic(run_dir / "checkpoints" / LATEST, folder.name + "\n")
+    return folder
+
+
+def _write(
+    tmp: Path,
+    step: int,
+    online: nn.Module,
+    target: nn.Module | None,
+    optimizers: Mapping[str, Optimizer],
+    state: dict[str, Any],
+    extra: dict[str, torch.Tensor] | None,
+) -> None:
+    """The files of a checkpoint, into the folder ``tmp`` (renamed once complete)."""
     tmp.mkdir(parents=True)
     weights = {
         f"online.{k}": v.detach().cpu().clone().contiguous() for k, v in online.state_dict().items()
@@ -82,11 +108,6 @@ def save_checkpoint(
     if extra is not None:
         save_file({k: v.contiguous() for k, v in extra.items()}, str(tmp / "extra.safetensors"))
     write_json(tmp / "state.json", {"step": step, "optimizers": optimizer_meta, **state})
-    if folder.exists():
-        shutil.rmtree(folder)
-    tmp.rename(folder)
-    write_text_atomic(run_dir / "checkpoints" / LATEST, folder.name + "\n")
-    return folder
 
 
 def latest_checkpoint(run_dir: Path) -> Path | None:

@@ -4,6 +4,7 @@ sees a half-written file."""
 from __future__ import annotations
 
 import csv
+import errno
 import fcntl
 import json
 import os
@@ -12,17 +13,69 @@ from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
 
+# What a full disk (or a full quota) raises, and how other libraries spell it in their
+# messages (safetensors: "os error 28"; HDF5: "errno = 28").
+DISK_FULL_ERRNOS = (errno.ENOSPC, errno.EDQUOT)
+_DISK_FULL_TEXT = (
+    "no space left on device",
+    "disk quota exceeded",
+    "os error 28",
+    "errno = 28",
+    "os error 122",
+    "errno = 122",
+)
+
+
+class DiskFull(OSError):
+    """A write that ran out of space; what it was writing was removed, not kept half."""
+
+
+def is_disk_full(exc: BaseException) -> bool:
+    """Whether ``exc`` (or what caused it) says the disk or the quota is full."""
+    seen: BaseException | None = exc
+    while seen is not None:
+        if isinstance(seen, OSError) and seen.errno in DISK_FULL_ERRNOS:
+            return True
+        if any(text in str(seen).lower() for text in _DISK_FULL_TEXT):
+            return True
+        seen = seen.__cause__ or seen.__context__
+    return False
+
+
+def disk_full(exc: BaseException, writing: Path | str, kept: str = "") -> DiskFull:
+    """The one-line error of a write of ``writing`` that hit a full disk."""
+    return DiskFull(
+        errno.ENOSPC,
+        f"no space left on device while writing {writing}: nothing half-written was kept"
+        f"{'; ' + kept if kept else ''}. Free some space and run the command again",
+    )
+
+
+def disk_message(exc: OSError) -> str:
+    """What the command line says about ``exc``: the disk-full sentence, or the error."""
+    if isinstance(exc, DiskFull):
+        return str(exc.strerror)
+    if is_disk_full(exc):
+        return str(disk_full(exc, exc.filename or "a file").strerror)
+    return str(exc)
+
 
 @contextmanager
 def atomic_path(path: Path) -> Iterator[Path]:
     """A temporary name beside ``path`` to write to; renamed onto ``path`` when the
-    block ends normally, removed if it raises. The name carries the process id: two
-    processes writing the same target (two sweeps into one folder) must not rename
-    each other's half-written file away."""
+    block ends normally, removed if it raises (a full disk is raised as
+    :class:`DiskFull`, naming ``path``; the file there before is left as it was). The
+    name carries the process id: two processes writing the same target (two sweeps
+    into one folder) must not rename each other's half-written file away."""
     tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
     try:
         yield tmp
         os.replace(tmp, path)
+    except Exception as exc:
+        if is_disk_full(exc) and not isinstance(exc, DiskFull):
+            kept = f"{path.name} is as it was" if path.exists() else ""
+            raise disk_full(exc, path, kept) from exc
+        raise
     finally:
         tmp.unlink(missing_ok=True)
 
@@ -83,14 +136,20 @@ def update_json(path: Path, change: Callable[[dict[str, Any]], None]) -> dict[st
 
 def truncate_csv(path: Path, column: str, last: int) -> None:
     """Drop the rows of a log whose ``column`` is past ``last`` (the checkpoint a run
-    resumes from), so a resumed run's log reads as if it had never stopped; rewritten
-    atomically."""
+    resumes from), and a last row cut short, so a resumed run's log reads as if it had
+    never stopped; rewritten atomically."""
     if not path.exists():
         return
     with path.open() as f:
         reader = csv.DictReader(f)
         fields = list(reader.fieldnames or [])
-        kept = [row for row in reader if int(row[column]) <= last]
+        # A last line cut short (a process killed, or a disk that filled, mid-write) has
+        # missing fields: it is dropped with the rows after the checkpoint.
+        kept = [
+            row
+            for row in reader
+            if None not in row.values() and row[column].isdigit() and int(row[column]) <= last
+        ]
     with atomic_path(path) as tmp, tmp.open("w", newline="") as f:
         writer = csv.DictWriter(f, fieldnames=fields)
         if fields:

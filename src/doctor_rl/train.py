@@ -36,6 +36,7 @@ from doctor_rl.model import sample_training_mask
 from doctor_rl.provenance import code_version, package_versions
 from doctor_rl.records import RecordError
 from doctor_rl.run_folder import dataset_record, read_dataset_record
+from doctor_rl.run_guard import StopSignals, TrainingInterrupted, run_lock
 
 METRICS = ("loss", "recon_return", "recon_state", "recon_action", "td", "q_mean")
 
@@ -140,6 +141,8 @@ class Trainer:
         if self.target is not None:
             self.target.to(self.device)
         self.step = 0
+        # What an interrupted run tells its user (the experiments resume by running again).
+        self.resume_hint = f"doctor-rl train --resume --out {self.run_dir}"
 
     # ------------------------------------------------------------------ run folder
     def _dataset_record(self) -> dict[str, Any]:
@@ -264,7 +267,14 @@ class Trainer:
 
     # ------------------------------------------------------------------ loop
     def train(self, resume: bool = False, until: int | None = None) -> dict[str, Any]:
-        """Train to ``config.steps`` (or stop early at step ``until``, checkpointed)."""
+        """Train to ``config.steps`` (or stop early at step ``until``, checkpointed),
+        holding the run folder's writer lock (a second writer is refused, naming this
+        one). SIGINT / SIGTERM: the current step ends, is checkpointed, and
+        :class:`TrainingInterrupted` says how to resume (bit-identical to not stopping)."""
+        with run_lock(self.run_dir), StopSignals() as signals:
+            return self._train(resume, until, signals)
+
+    def _train(self, resume: bool, until: int | None, signals: StopSignals) -> dict[str, Any]:
         self._prepare_run_dir(resume)
         config = self.config
         stop = config.steps if until is None else min(until, config.steps)
@@ -309,6 +319,11 @@ class Trainer:
                     bar.update(1)
                 if self.step % config.runtime.checkpoint_every == 0 and self.step < stop:
                     self.save()
+                if signals.received is not None and self.step < stop:
+                    self.save()
+                    raise TrainingInterrupted(
+                        signals.received, self.step, self.run_dir, self.resume_hint
+                    )
             folder = self.save()
         finally:
             writer_file.close()
@@ -378,5 +393,7 @@ def train_or_reuse(
             )
         return 0.0
     started = time.perf_counter()
-    Trainer(config, run_dir, dataset=dataset, progress=progress).train(resume=existing is not None)
+    trainer = Trainer(config, run_dir, dataset=dataset, progress=progress)
+    trainer.resume_hint = "the same command again (it resumes every unfinished run)"
+    trainer.train(resume=existing is not None)
     return time.perf_counter() - started

@@ -13,6 +13,8 @@ import typer
 
 from doctor_rl.cli.options import check_options, parse_list
 from doctor_rl.data.validate import DatasetError
+from doctor_rl.files import disk_message
+from doctor_rl.run_guard import TrainingInterrupted
 
 app = typer.Typer(
     help="Doctor: return-controllable offline RL (Double Check My Desired Return).",
@@ -73,10 +75,18 @@ def _clean_errors(func: F) -> F:
             check_options(kwargs, func.__name__)
             created = _would_create(kwargs.get("out"))
             return func(*args, **kwargs)
+        except TrainingInterrupted as exc:  # Ctrl-C / SIGTERM: checkpointed; keep everything
+            typer.echo(f"interrupted: {exc}", err=True)
+            raise typer.Exit(exc.exit_code) from None
+        except KeyboardInterrupt as exc:  # a second Ctrl-C, or one outside training
+            typer.echo(f"interrupted: {exc or 'SIGINT'} (the last checkpoint is kept)", err=True)
+            raise typer.Exit(130) from None
         except DatasetError as exc:
             typer.echo(f"error: {exc}", err=True)
-        except (OSError, NotImplementedError, ValueError) as exc:
-            # OSError: what the file system refuses (a name too long, no permission, no space).
+        except OSError as exc:
+            # What the file system refuses (a name too long, no permission, no space).
+            typer.echo(f"error: {disk_message(exc)}", err=True)
+        except (NotImplementedError, ValueError) as exc:
             typer.echo(f"error: {exc}", err=True)
         except KeyError as exc:
             typer.echo(f"error: {exc.args[0] if exc.args else exc}", err=True)

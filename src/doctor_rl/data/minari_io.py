@@ -21,7 +21,7 @@ from typing import Any
 import numpy as np
 
 from doctor_rl.data.dataset import EpisodeDataset
-from doctor_rl.files import lock_file, locked
+from doctor_rl.files import DiskFull, disk_full, is_disk_full, lock_file, locked
 
 AUTHOR = "doctor-rl"
 AUTHOR_EMAIL = "doctor-rl@users.noreply.invalid"
@@ -87,7 +87,7 @@ def write_minari_dataset(
     # Held while this write stages (the kernel drops it if the process is killed), so the
     # next build can tell a killed build's leftovers from a write in progress.
     try:
-        with locked(staging):
+        with locked(staging), _disk_full_named(final_path, dataset_id):
             staging.mkdir(parents=True)
             _write_staged(
                 staging,
@@ -105,6 +105,19 @@ def write_minari_dataset(
         with contextlib.suppress(OSError):
             staging_root.rmdir()  # only when no other build is staging there
     return final_path
+
+
+@contextlib.contextmanager
+def _disk_full_named(final_path: Path, dataset_id: str) -> Iterator[None]:
+    """A full disk while staging (HDF5 says so in its own words) as one line; the staging
+    folder is removed and a dataset already at ``final_path`` stays as it was."""
+    try:
+        yield
+    except Exception as exc:
+        if is_disk_full(exc) and not isinstance(exc, DiskFull):
+            kept = f"the dataset already at {final_path} is kept" if final_path.exists() else ""
+            raise disk_full(exc, f"Minari dataset {dataset_id}", kept) from exc
+        raise
 
 
 def remove_stale_staging(staging_root: Path, root: Path) -> list[Path]:

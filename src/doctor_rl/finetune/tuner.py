@@ -24,6 +24,7 @@ from doctor_rl.finetune.config import FinetuneConfig
 from doctor_rl.finetune.logs import EPISODE_FIELDS, EVAL_FIELDS, append_row, read_csv
 from doctor_rl.methods import get_method
 from doctor_rl.provenance import code_version, package_versions
+from doctor_rl.run_guard import run_lock
 from doctor_rl.train import Trainer, learning_rate
 
 
@@ -242,7 +243,12 @@ class FineTuner:
     # ------------------------------------------------------------------ run
     def run(self, resume: bool = False, until_episodes: int | None = None) -> dict[str, Any]:
         """Fine-tune until ``config.env_steps`` are spent (or stop, checkpointed, after
-        episode ``until_episodes``); returns the summary (also ``finetune_summary.json``)."""
+        episode ``until_episodes``); returns the summary (also ``finetune_summary.json``).
+        Holds the output folder's writer lock (a second writer is refused, naming this)."""
+        with run_lock(self.out, "fine-tunes"):
+            return self._run(resume, until_episodes)
+
+    def _run(self, resume: bool, until_episodes: int | None) -> dict[str, Any]:
         self._prepare(resume)
         c = self.config
         started = time.perf_counter()
