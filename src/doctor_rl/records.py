@@ -152,6 +152,23 @@ def from_record(
         raise RecordError(f"{where}: {exc}") from None
 
 
+def require_keys(payload: dict[str, Any], where: Path | str, *dotted: str) -> dict[str, Any]:
+    """``payload`` (a record read from ``where``) if it has every dotted field (``cell.task``
+    is ``payload["cell"]["task"]``); else a :class:`RecordError` naming the file and the
+    field, instead of a bare ``KeyError: 'cell'`` later on."""
+    for name in dotted:
+        node: Any = payload
+        walked: list[str] = []
+        for key in name.split("."):
+            if not isinstance(node, dict):
+                raise RecordError(f"{where}: {'.'.join(walked)} must be a JSON object")
+            if key not in node:
+                raise RecordError(f"{where}: field {name!r} is missing")
+            node = node[key]
+            walked.append(key)
+    return payload
+
+
 # Above this a count is no count a run can use (a torch / NumPy index overflows first).
 COUNT_MAX = 2**31 - 1
 SEED_MAX = 2**32 - 1  # NumPy's legacy seeding and Gymnasium's reset take at most this
@@ -192,5 +209,6 @@ __all__ = [
     "from_record",
     "read_json_object",
     "require_int",
+    "require_keys",
     "require_real",
 ]

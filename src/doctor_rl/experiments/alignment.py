@@ -23,7 +23,6 @@ Alignment compares returns in the units of the return token; by default runs use
 
 from __future__ import annotations
 
-import json
 import time
 from collections.abc import Sequence
 from dataclasses import replace
@@ -37,6 +36,7 @@ from doctor_rl.experiments.metrics import alignment_metrics, literature_grid, li
 from doctor_rl.files import write_json
 from doctor_rl.methods import get_method, preset
 from doctor_rl.provenance import code_version
+from doctor_rl.records import read_json_object, require_keys
 from doctor_rl.tasks import get_task
 from doctor_rl.train import train_or_reuse
 
@@ -135,7 +135,7 @@ def run_alignment(
                         cache_tag += f"_ep{episodes}"
                     summary_path = run_dir / "train_summary.json"
                     if summary_path.exists():
-                        calibration = json.loads(summary_path.read_text()).get("value_check")
+                        calibration = read_json_object(summary_path).get("value_check")
                         if calibration:
                             value_checks.append(calibration)
                     paths = {
@@ -156,7 +156,9 @@ def run_alignment(
                             result.save(paths[result.target_return])
                     means = []
                     for target in grid:
-                        payload = json.loads(paths[target].read_text())
+                        payload = require_keys(
+                            read_json_object(paths[target]), paths[target], "discounted_returns"
+                        )
                         achieved = payload["discounted_returns"]
                         means.append(float(np.mean(achieved)))
                         for episode, value in enumerate(achieved):

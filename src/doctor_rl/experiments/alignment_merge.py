@@ -10,7 +10,6 @@ settings) or that share a seed, naming the file and the field.
 
 from __future__ import annotations
 
-import json
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
@@ -20,6 +19,7 @@ import numpy as np
 from doctor_rl.experiments.alignment import format_report, literature_group, plot_alignment
 from doctor_rl.experiments.metrics import alignment_metrics
 from doctor_rl.files import write_json, write_text_atomic
+from doctor_rl.records import read_json_object
 
 # Fields every merged run must share: they fix what a record's return means.
 SAME = (
@@ -41,12 +41,7 @@ _GROUP_SAME = ("targets", "data_min", "data_max", "dataset_hash")
 
 
 def _read(path: Path) -> dict[str, Any]:
-    try:
-        summary = json.loads(path.read_text())
-    except (OSError, json.JSONDecodeError) as err:
-        raise ValueError(f"{path}: not a readable alignment.json ({err})") from err
-    if not isinstance(summary, dict):
-        raise ValueError(f"{path}: not an alignment.json (top level is not an object)")
+    summary = read_json_object(path)
     summary.setdefault("grid", "linear")  # written since 0.4; before, every grid was linear
     for field in (*SAME, "methods", "seeds", "groups", "records", "code_version"):
         if field not in summary:

@@ -19,7 +19,6 @@ A budget larger than the run's ``env_steps`` is reported as not run. The score "
 
 from __future__ import annotations
 
-import json
 import time
 from collections.abc import Sequence
 from pathlib import Path
@@ -32,6 +31,7 @@ from doctor_rl.files import atomic_path, write_json, write_text_atomic
 from doctor_rl.finetune import Explore, FinetuneConfig, FineTuner, read_csv
 from doctor_rl.methods import preset
 from doctor_rl.provenance import code_version, package_versions
+from doctor_rl.records import read_json_object, require_keys
 from doctor_rl.train import train_or_reuse
 
 EXPLORE_LABELS = {
@@ -47,10 +47,14 @@ def _finished(run_dir: Path, config: FinetuneConfig) -> bool:
     latest = latest_checkpoint(run_dir)
     if latest is None or not (run_dir / "finetune_summary.json").exists():
         return False
-    saved = json.loads((run_dir / "finetune.json").read_text())["config"]
+    saved = require_keys(
+        read_json_object(run_dir / "finetune.json"), run_dir / "finetune.json", "config"
+    )["config"]
     if not config.same_run(saved):
         raise ValueError(f"{run_dir} was fine-tuned with other settings than these")
-    state = json.loads((latest / "state.json").read_text())
+    state = require_keys(
+        read_json_object(latest / "state.json"), latest / "state.json", "env_steps"
+    )
     return int(state["env_steps"]) >= config.env_steps
 
 
@@ -109,7 +113,7 @@ def run_online(
                         for row in episodes
                     ],
                     "wall_s": round(float(episodes[-1]["wall_s"]), 1) if episodes else 0.0,
-                    "finetune": json.loads((run_dir / "finetune.json").read_text()),
+                    "finetune": read_json_object(run_dir / "finetune.json"),
                 }
             )
     first = runs[0]["finetune"]

@@ -17,6 +17,7 @@ from pathlib import Path
 from typing import Any
 
 from doctor_rl.files import write_text_atomic
+from doctor_rl.records import RecordError
 
 MARKER = "<!-- Below: written by `doctor-rl results`; edit the text above this line. -->"
 INDEX_TITLE = "# Results"
@@ -24,15 +25,25 @@ INDEX_TITLE = "# Results"
 
 def _records(path: Path) -> Iterator[dict[str, Any]]:
     """The JSON objects a result file holds (one, or one per line of a .jsonl)."""
-    text = path.read_text()
+    try:
+        text = path.read_text()
+    except (OSError, UnicodeDecodeError) as exc:
+        raise RecordError(f"{path}: cannot be read ({type(exc).__name__}: {exc})") from None
     if path.suffix == ".jsonl":
-        for line in text.splitlines():
+        for number, line in enumerate(text.splitlines(), start=1):
             if line.strip():
-                yield json.loads(line)
+                yield _parse(line, f"{path}:{number}")
         return
-    payload = json.loads(text)
+    payload = _parse(text, str(path))
     if isinstance(payload, dict):
         yield payload
+
+
+def _parse(text: str, where: str) -> Any:
+    try:
+        return json.loads(text)
+    except json.JSONDecodeError as exc:
+        raise RecordError(f"{where}: not valid JSON ({exc})") from None
 
 
 def _find(record: Any, keys: tuple[str, ...], depth: int = 0) -> list[Any]:

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import dataclasses
-import json
 import shutil
 import time
 from pathlib import Path
@@ -24,6 +23,7 @@ from doctor_rl.finetune.config import FinetuneConfig
 from doctor_rl.finetune.logs import EPISODE_FIELDS, EVAL_FIELDS, append_row, read_csv
 from doctor_rl.methods import get_method
 from doctor_rl.provenance import code_version, package_versions
+from doctor_rl.records import read_json_object, require_keys
 from doctor_rl.run_guard import run_lock
 from doctor_rl.train import Trainer, learning_rate
 
@@ -169,7 +169,7 @@ class FineTuner:
         for folder in sorted((self.out / "checkpoints").glob("step_*")):
             if folder == keep:
                 continue
-            state = json.loads((folder / "state.json").read_text())
+            state = read_json_object(folder / "state.json")
             if not state.get("evaluate"):
                 shutil.rmtree(folder)
 
@@ -183,7 +183,12 @@ class FineTuner:
         self.out.mkdir(parents=True, exist_ok=True)
         record = self._record()
         if existing is not None:
-            saved = json.loads((self.out / "finetune.json").read_text())
+            saved = require_keys(
+                read_json_object(self.out / "finetune.json"),
+                self.out / "finetune.json",
+                "offline_checkpoint",
+                "config",
+            )
             same_offline = saved["offline_checkpoint"] == record["offline_checkpoint"]
             if not (self.config.same_run(saved["config"]) and same_offline):
                 raise ValueError(
@@ -255,7 +260,7 @@ class FineTuner:
         latest = latest_checkpoint(self.out)
         if latest is None:
             latest = self.save(evaluate_here=True)  # the offline weights: the "before" score
-        state = json.loads((latest / "state.json").read_text())
+        state = read_json_object(latest / "state.json")
         if state.get("evaluate") and not self._evaluated(self.env_steps):
             self.evaluate_now(latest)
         bar = self._progress_bar()

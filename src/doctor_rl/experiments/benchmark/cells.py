@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import json
 import os
 import platform
 import time
@@ -19,6 +18,7 @@ from doctor_rl.files import (
 )
 from doctor_rl.methods import ALL_METHODS, is_external
 from doctor_rl.provenance import code_version, package_versions
+from doctor_rl.records import read_json_object, require_keys
 from doctor_rl.run_folder import read_dataset_record
 from doctor_rl.tasks import get_task
 
@@ -118,6 +118,35 @@ def _double_check(cell: Cell) -> DoubleCheckConfig | None:
     return DoubleCheckConfig(num_candidates=cell.num_candidates, mode="alignment")
 
 
+# What the table reads of a cell's JSON, and of a checkpoint's cached evaluation.
+CELL_FIELDS = (
+    "cell.task",
+    "cell.method",
+    "cell.seed",
+    "last.normalized_mean",
+    "best.normalized_mean",
+    "checkpoints",
+    "eval_wall_s",
+    "dataset.content_hash",
+    "code_version",
+    "machine",
+)
+_EVAL_FIELDS = (
+    "target_return",
+    "return_mean",
+    "return_std",
+    "normalized_mean",
+    "normalized_std",
+    "returns",
+    "reference",
+)
+
+
+def read_cell(path: Path) -> dict[str, Any]:
+    """A cell's result file, or a one-line error naming it and what it lacks."""
+    return require_keys(read_json_object(path), path, *CELL_FIELDS)
+
+
 def finished_cell(cell: Cell, out: Path) -> dict[str, Any] | None:
     """The cell's result if it is finished and still valid, else None. A Doctor / MTM
     cell evaluated under another double-check config (e.g. the bf16 one of older
@@ -125,7 +154,7 @@ def finished_cell(cell: Cell, out: Path) -> dict[str, Any] | None:
     path = out / "cells" / f"{cell.name}.json"
     if not path.exists():
         return None
-    finished: dict[str, Any] = json.loads(path.read_text())
+    finished = read_cell(path)
     _check_cell_config(cell, finished, path)
     check = _double_check(cell)
     if check is not None and finished.get("double_check") != check.to_dict():
@@ -247,7 +276,7 @@ def _train_and_evaluate(cell: Cell, out: Path, progress: bool) -> dict[str, Any]
             tag += "_fp32"  # (older caches, without the tag, ran in bf16)
         cache = run_dir / "eval" / f"bench_{folder.stem}_{tag}.json"
         if cache.exists():
-            payload = json.loads(cache.read_text())
+            payload = require_keys(read_json_object(cache), cache, *_EVAL_FIELDS)
         else:
             agent: EvaluatedAgent = D3rlpyAgent.load(folder) if external else load(folder)
             target = agent.normalization.dataset_return_max
@@ -288,7 +317,7 @@ def _train_and_evaluate(cell: Cell, out: Path, progress: bool) -> dict[str, Any]
     }
     path.parent.mkdir(parents=True, exist_ok=True)
     write_json(path, result)
-    written: dict[str, Any] = json.loads(path.read_text())  # as a later call reads it back
+    written = read_cell(path)  # as a later call reads it back
     return written
 
 
@@ -296,5 +325,5 @@ def summary_wall(run_dir: Path) -> float | None:
     summary = run_dir / "train_summary.json"
     if not summary.exists():
         return None
-    wall = json.loads(summary.read_text()).get("wall_s")
+    wall = read_json_object(summary).get("wall_s")
     return float(wall) if wall is not None else None

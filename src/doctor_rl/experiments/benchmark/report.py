@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import json
 import textwrap
 from collections.abc import Sequence
 from pathlib import Path
@@ -11,12 +10,13 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from doctor_rl.data.validate import DatasetError
-from doctor_rl.experiments.benchmark.cells import BENCHMARK_METHODS, summary_wall
+from doctor_rl.experiments.benchmark.cells import BENCHMARK_METHODS, read_cell, summary_wall
 from doctor_rl.files import (
     atomic_path,
     write_json,
     write_text_atomic,
 )
+from doctor_rl.records import read_json_object, require_keys
 from doctor_rl.tasks import LOCAL_LABEL, TASKS
 
 if TYPE_CHECKING:
@@ -58,7 +58,7 @@ def report(out: Path) -> dict[str, Any]:
     paths = sorted((out / "cells").glob("*.json"))
     if not paths:
         raise FileNotFoundError(f"{out}/cells holds no cell results; run `doctor-rl benchmark`")
-    cells = [json.loads(p.read_text()) for p in paths]
+    cells = [read_cell(p) for p in paths]
     names = dict.fromkeys(c["cell"]["task"] for c in cells)
     # A row averages seeds, and a table compares methods, on one dataset.
     for task, hashes in hashes_by_task(paths, cells).items():
@@ -101,7 +101,9 @@ def report(out: Path) -> dict[str, Any]:
         "tasks": tasks,
         "methods": methods,
         "table": table,
-        "commands": json.loads(commands.read_text())["commands"] if commands.exists() else [],
+        "commands": require_keys(read_json_object(commands), commands, "commands")["commands"]
+        if commands.exists()
+        else [],
         "cells": [p.name for p in paths],
         "code_versions": sorted({c["code_version"] for c in cells}),
         "machine": cells[0]["machine"],

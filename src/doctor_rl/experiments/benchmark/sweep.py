@@ -3,7 +3,6 @@ every command that ran in a folder."""
 
 from __future__ import annotations
 
-import json
 import os
 import time
 from collections.abc import Iterator, Sequence
@@ -18,6 +17,7 @@ from doctor_rl.experiments.benchmark.cells import (
     claim_and_run,
     finished_cell,
     plan_cells,
+    read_cell,
     run_cell,
 )
 from doctor_rl.experiments.benchmark.report import hashes_by_task, report, where_trained
@@ -49,7 +49,7 @@ def check_datasets(cells: Sequence[Cell], out: Path) -> None:
         if not finished_cell(cell, out):
             resolve_source(_dataset_spec(cell), cell.task)
     paths = sorted((out / "cells").glob("*.json"))
-    finished = hashes_by_task(paths, [json.loads(p.read_text()) for p in paths])
+    finished = hashes_by_task(paths, [read_cell(p) for p in paths])
     checked: set[str] = set()
     for cell in cells:
         if cell.task in checked or cell.task not in finished or finished_cell(cell, out):
