@@ -294,3 +294,128 @@ def test_a_generated_bad_option_is_refused_in_one_line(
     args = [a.replace("{out}", str(out)) for a in base] + [option, value(rng)]
     _refused_on_the_command_line(args, tmp_path)
     assert not minari_root.exists()
+
+
+# ------------------------------------------------- every option of every command (issue 40)
+def _all_commands(
+    group: Any = app, prefix: tuple[str, ...] = ()
+) -> list[tuple[tuple[str, ...], Any]]:
+    found = []
+    for command in group.registered_commands:
+        found.append(((*prefix, command.name or command.callback.__name__), command.callback))
+    for sub in group.registered_groups:
+        found += _all_commands(sub.typer_instance, (*prefix, sub.name))
+    return found
+
+
+# What a command needs before its options (never reached: the options are checked first).
+_POSITIONAL = {
+    "eval": ["{out}/run"],
+    "finetune": ["{out}/run"],
+    "report": ["{out}"],
+    "data build": ["maze2d-umaze"],
+    "data info": ["maze2d-umaze"],
+    "data validate": ["maze2d-umaze"],
+    "experiment alignment-merge": ["{out}/a.json", "{out}/b.json"],
+}
+
+
+def _bad_values(name: str, hint: Any, function: str) -> list[str]:
+    """Values of option ``name`` that its rule refuses, one per way of being wrong."""
+    from doctor_rl.cli import options as rules
+
+    kinds = set(typing.get_args(hint)) | {hint}
+    bad: list[str] = []
+    is_list = name in rules._LISTS or function in rules._LIST_IN.get(name, ())
+    if is_list:
+        bad += [",", " , "]
+        kind = rules._LISTS.get(name, int if name == "num_candidates" else str)
+        bad += ["1,nope"] if kind is not str else ["no-such-item"]
+        if kind is float:
+            bad += ["1,nan", "inf"]
+        if kind is int:
+            bad += ["2.5", "0"]
+        return bad
+    if int in kinds and name in rules._AT_LEAST:
+        least = rules._AT_LEAST[name]
+        most = rules._AT_MOST.get(name, rules.COUNT_MAX)
+        bad += [str(least - 1), str(most + 1), str(2**70)]
+    elif float in kinds:
+        bad += ["nan", "inf", "-inf"]
+        if name in rules._RANGES:
+            low, high, low_in, high_in = rules._RANGES[name]
+            bad.append(str(low - 1) if low_in else str(low))
+            if high != float("inf"):
+                bad.append(str(high + 1) if high_in else str(high))
+    elif str in kinds and name in rules._CHOICES:
+        bad += ["no-such-choice", ""]
+    elif str in kinds and name in rules._NOT_EMPTY:
+        bad += ["", "  "]
+    return bad
+
+
+def _option_cases() -> list[tuple[tuple[str, ...], str, str, str]]:
+    import typer
+
+    from doctor_rl.cli.options import flag
+
+    cases = []
+    for name, callback in _all_commands():
+        function = getattr(callback, "__wrapped__", callback)
+        extras = typing.get_type_hints(function, include_extras=True)
+        for option, hint in typing.get_type_hints(function).items():
+            arguments = [
+                m
+                for m in getattr(extras[option], "__metadata__", ())
+                if isinstance(m, typer.models.ArgumentInfo)
+            ]
+            if option in ("return", "out") or arguments:
+                continue  # positional arguments and --out: cases of their own families
+            for value in _bad_values(option, hint, function.__name__):
+                cases.append((name, flag(option), value, function.__name__))
+    return cases
+
+
+ALL_OPTION_CASES = _option_cases()
+
+
+@pytest.mark.parametrize(
+    ("command", "option", "value", "function"),
+    ALL_OPTION_CASES,
+    ids=[f"{' '.join(c)} {o}={v!r}" for c, o, v, _ in ALL_OPTION_CASES],
+)
+def test_every_option_of_every_command_refuses_its_bad_values(
+    command: tuple[str, ...],
+    option: str,
+    value: str,
+    function: str,
+    tmp_path: Path,
+    minari_root: Path,
+) -> None:
+    """Before any work, on every path (a benchmark's --dry-run too): one line that names
+    the option, exit 2, nothing written."""
+    out = tmp_path / "out"
+    positional = [a.replace("{out}", str(out)) for a in _POSITIONAL.get(" ".join(command), [])]
+    args = [*command, *positional, f"{option}={value}"]
+    if command == ("benchmark",):
+        args.append("--dry-run")
+    result = CliRunner().invoke(app, args)
+    assert result.exit_code == 2, (args, result.output)
+    lines = result.stderr.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("error: "), (args, result.stderr)
+    assert option in lines[0], (args, lines[0])
+    assert not out.exists() and not minari_root.exists()
+
+
+def test_the_option_family_covers_every_command_with_a_number_or_text_option() -> None:
+    covered = {c for c, *_ in ALL_OPTION_CASES}
+    for name, callback in _all_commands():
+        function = getattr(callback, "__wrapped__", callback)
+        kinds = {
+            k
+            for option, hint in typing.get_type_hints(function).items()
+            if option not in ("return", "out")
+            for k in (*typing.get_args(hint), hint)
+        }
+        if kinds & {int, float}:
+            assert name in covered, name
