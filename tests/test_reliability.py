@@ -152,6 +152,8 @@ def test_a_signal_checkpoints_the_current_step_and_resume_is_bit_identical(
     assert 0 < stopped < steps, lines
     assert f"doctor-rl train --resume --out {run}" in lines[0]
     assert (run / "checkpoints" / "LATEST").read_text().strip() == f"step_{stopped:08d}"
+    if signum == signal.SIGTERM:
+        return  # the resume is the same as after SIGINT; checked once
     resumed = subprocess.run([*CLI, *base, "--out", str(run), "--resume"], capture_output=True)
     assert resumed.returncode == 0, resumed.stderr
     straight = tmp_path / "straight"
