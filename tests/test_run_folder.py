@@ -245,3 +245,27 @@ def test_resume_refuses_options_that_contradict_the_run(
     assert result.exit_code == 2, result.output
     assert len(result.stderr.strip().splitlines()) == 1
     assert re.search(message, result.stderr), result.stderr
+
+
+@pytest.mark.parametrize(
+    ("args", "message"),
+    [
+        (["--target-return", "1e308"], "target_return 1e+308 is far outside what maze2d-umaze"),
+        (["--target-score", "-1e6"], "target_score -1e+06 (a return of"),
+    ],
+)
+def test_eval_refuses_a_target_no_policy_comes_near(
+    run: Path, args: list[str], message: str
+) -> None:
+    """1e308 drove MuJoCo unstable ("Nan, Inf or huge value in CTRL") (issue 40)."""
+    result = CliRunner().invoke(app, ["eval", str(run), *args, "--episodes", "1", "--quiet"])
+    assert result.exit_code == 2 and message in result.output, result.output
+    assert Agent.load(run).task.check_target_return(-3 * 213.24) == -3 * 213.24  # 3x: allowed
+
+
+def test_eval_refuses_a_negative_context_in_config_json(run: Path) -> None:
+    """It reached torch.zeros during eval, as a traceback (issue 40 item 3)."""
+    _edit_json("config.json", _set("context", -3))(run)
+    result = CliRunner().invoke(app, ["eval", str(run), "--target-return", "1", "--quiet"])
+    assert result.exit_code == 2, result.output
+    assert "config.json: context must be an integer in [1, 4096], got -3" in result.output

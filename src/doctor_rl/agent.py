@@ -89,7 +89,8 @@ class Agent:
         if target_return is not None:
             return self.task.check_target_return(target_return, "target_return")
         target = self.target_from_score(target_score)  # type: ignore[arg-type]
-        return self.task.check_target_return(target, f"target_score {target_score:g} (return)")
+        asked = f"target_score {target_score:g} (a return of {target:g})"
+        return self.task.check_target_return(target, asked=asked)
 
     def batched_policy(
         self,

@@ -80,16 +80,20 @@ class Task:
             return self.local_reference
         return self.d4rl_reference
 
-    def check_target_return(self, value: float, option: str = "target return") -> float:
+    def check_target_return(
+        self, value: float, option: str = "target return", asked: str | None = None
+    ) -> float:
         """Refuse a target return no policy on this task comes near: more than
         ``TARGET_MARGIN`` × the largest reference score (|min| or |max|) away from zero.
         Far beyond what the data holds is a question the paper asks (up to 3× its best
-        return); 1e308 drives MuJoCo unstable ("Nan, Inf or huge value in CTRL")."""
+        return); 1e308 drives MuJoCo unstable ("Nan, Inf or huge value in CTRL").
+        ``asked``: how the error names the value (a score converted to a return)."""
         ref = self.reference()
         bound = TARGET_MARGIN * max(abs(ref.min_score), abs(ref.max_score))
         if not math.isfinite(value) or abs(value) > bound:
             raise ValueError(
-                f"{option} {value:g} is far outside what {self.name} can reach: allowed "
+                f"{asked or f'{option} {value:g}'} is far outside what {self.name} can "
+                "reach: allowed "
                 f"|return| ≤ {bound:g} ({TARGET_MARGIN:g} × its largest reference score)"
             )
         return value
