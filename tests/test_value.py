@@ -3,6 +3,7 @@ from __future__ import annotations
 import pytest
 import torch
 
+from doctor_rl.data.dataset import EpisodeDataset
 from doctor_rl.value import ValueHead, expectile_loss, td_loss, td_pairs, td_targets
 
 
@@ -166,3 +167,24 @@ def test_td_targets_by_hand_and_one_step_is_eq5_bit_for_bit() -> None:
     assert torch.equal(new[used], eq5[used]) and (new[~used] == 0).all()
     with pytest.raises(ValueError, match="td_steps"):
         td_targets(rewards, value, bootstrap, terminal, 0.99, 0)
+
+
+def test_a_value_end_that_leaves_q_without_a_target_is_refused(tiny_maze: EpisodeDataset) -> None:
+    """Maze2D never terminates: with value_end 'termination' and td_steps past every
+    episode no step had a target and q silently learnt nothing (issue 40)."""
+    from doctor_rl.methods import preset
+    from doctor_rl.train import Trainer
+    from doctor_rl.value import positions_with_target
+
+    assert positions_with_target([5, 3], [False, True], 4, "termination") == 1 + 3
+    assert positions_with_target([5, 3], [False, False], 9, "episode") == 8
+    longest = int(tiny_maze.episode_lengths.max())
+    config = preset("tiny", value_end="termination", td_steps=longest)
+    with pytest.raises(ValueError, match="no step of this data gets a TD target"):
+        Trainer(config, "unused", dataset=tiny_maze, progress=False)
+    Trainer(
+        preset("tiny", value_end="termination", td_steps=longest - 1),
+        "unused",
+        dataset=tiny_maze,
+        progress=False,
+    )

@@ -134,6 +134,7 @@ class Trainer:
         )
         self.mask_rng = np.random.default_rng([config.seed, 1])
         self.method = get_method(config.method)
+        self.method.check_data(config, dataset)
         self.model, self.target, self.optimizers = build_model(
             config, dataset.obs_dim, dataset.act_dim, self.context
         )

@@ -32,6 +32,8 @@ Monte-Carlo return); a chain that leaves the data otherwise (a truncated episode
 
 from __future__ import annotations
 
+from typing import Any
+
 import torch
 from torch import Tensor, nn
 
@@ -161,3 +163,34 @@ def td_loss(
     q = head.q(latents, actions).float()
     loss = (expectile_loss(target - q, expectile) * used).sum() / count
     return {"td": loss if used.any() else zero, "q_mean": (q.detach() * used).sum() / count}
+
+
+def positions_with_target(
+    episode_lengths: Any, terminated: Any, td_steps: int, value_end: str
+) -> int:
+    """How many steps of the data get a TD target: every one with ``value_end="episode"``;
+    with ``"termination"``, those whose n-step chain stays inside its episode or meets a
+    termination (a chain that meets a truncated end first has none)."""
+    if value_end == "episode":
+        return int(sum(int(n) for n in episode_lengths))
+    return int(
+        sum(
+            int(length) if ended else max(0, int(length) - td_steps)
+            for length, ended in zip(episode_lengths, terminated, strict=True)
+        )
+    )
+
+
+def check_value_targets(config: Any, dataset: Any) -> None:
+    """Refuse a config under which q gets no target on this data (it would train on
+    nothing, silently): ``value_end="termination"`` with ``td_steps`` at least as long as
+    every episode of data with no terminations (Maze2D, a truncated locomotion set)."""
+    lengths = dataset.episode_lengths
+    terminated = dataset.terminations[dataset.episode_starts[1:] - 1]
+    if positions_with_target(lengths, terminated, config.td_steps, config.value_end) == 0:
+        raise ValueError(
+            f"value_end 'termination' with td_steps {config.td_steps}: no step of this "
+            f"data gets a TD target (no episode terminates, and none is longer than "
+            f"{config.td_steps} steps), so q would learn nothing; use value_end 'episode' "
+            f"or td_steps below {int(lengths.max())}"
+        )

@@ -16,6 +16,7 @@ from torch import Tensor, nn
 from doctor_rl.config import TrainConfig, shared_preset
 from doctor_rl.data.normalization import Normalization
 from doctor_rl.history import ReturnConditionedHistory
+from doctor_rl.value import check_value_targets
 
 Optimizers = dict[str, torch.optim.Optimizer]
 
@@ -100,6 +101,12 @@ class Method(ABC):
         """The gradients of one step's ``losses`` into ``.grad``, and what to log of them."""
         losses["loss"].backward()  # type: ignore[no-untyped-call]
         return {}
+
+    def check_data(self, config: TrainConfig, dataset: Any) -> None:
+        """Refuse ``config`` on ``dataset`` if it cannot train there: a method with a
+        value head whose value end leaves q without a single target."""
+        if self.value_head:
+            check_value_targets(config, dataset)
 
     def after_step(  # noqa: B027  (a hook: most methods do nothing here)
         self, model: nn.Module, target: nn.Module | None, config: TrainConfig
