@@ -17,7 +17,8 @@ from __future__ import annotations
 
 import re
 import shutil
-from collections.abc import Mapping
+from collections.abc import Iterator, Mapping
+from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
 
@@ -57,15 +58,33 @@ def save_checkpoint(
     folder = run_dir / "checkpoints" / checkpoint_name(step)
     tmp = folder.with_name(f".{folder.name}.tmp")
     shutil.rmtree(tmp, ignore_errors=True)
-    try:
-        _write(tmp, step, online, target, optimizers, state, extra)
-    except Exception as exc:
-        shutil.rmtree(tmp, ignore_errors=True)  # nothing that looks like a checkpoint stays
-        if is_disk_full(exc) and not isinstance(exc, DiskFull):
-            previous = latest_checkpoint(run_dir)
-            kept = f"the last checkpoint, {previous.name}, is kept" if previous else ""
-            raise disk_full(exc, f"checkpoint {folder}", kept) from exc
-        raise
+    with _removed_if_it_fails(tmp, run_dir, folder):
+        tmp.mkdir(parents=True)
+        weights = {
+            f"online.{k}": v.detach().cpu().clone().contiguous()
+            for k, v in online.state_dict().items()
+        }
+        if target is not None:
+            weights.update(
+                {
+                    f"target.{k}": v.detach().cpu().clone().contiguous()
+                    for k, v in target.state_dict().items()
+                }
+            )
+        save_file(weights, str(tmp / "weights.safetensors"))
+        saved: dict[str, torch.Tensor] = {"rng.torch": torch.get_rng_state()}
+        device = _device_of(online)
+        if device.type == "cuda":  # dropout on the GPU draws from the GPU's generator
+            saved["rng.cuda"] = torch.cuda.get_rng_state(device)
+        optimizer_meta: dict[str, Any] = {}
+        for name, optimizer in optimizers.items():
+            tensors, meta = optimizer_tensors(name, optimizer)
+            saved.update(tensors)
+            optimizer_meta[name] = meta
+        save_file(saved, str(tmp / "optimizer.safetensors"))
+        if extra is not None:
+            save_file({k: v.contiguous() for k, v in extra.items()}, str(tmp / "extra.safetensors"))
+        write_json(tmp / "state.json", {"step": step, "optimizers": optimizer_meta, **state})
     if folder.exists():
         shutil.rmtree(folder)
     tmp.rename(folder)
@@ -73,41 +92,19 @@ def save_checkpoint(
     return folder
 
 
-def _write(
-    tmp: Path,
-    step: int,
-    online: nn.Module,
-    target: nn.Module | None,
-    optimizers: Mapping[str, Optimizer],
-    state: dict[str, Any],
-    extra: dict[str, torch.Tensor] | None,
-) -> None:
-    """The files of a checkpoint, into the folder ``tmp`` (renamed once complete)."""
-    tmp.mkdir(parents=True)
-    weights = {
-        f"online.{k}": v.detach().cpu().clone().contiguous() for k, v in online.state_dict().items()
-    }
-    if target is not None:
-        weights.update(
-            {
-                f"target.{k}": v.detach().cpu().clone().contiguous()
-                for k, v in target.state_dict().items()
-            }
-        )
-    save_file(weights, str(tmp / "weights.safetensors"))
-    saved: dict[str, torch.Tensor] = {"rng.torch": torch.get_rng_state()}
-    device = _device_of(online)
-    if device.type == "cuda":  # dropout on the GPU draws from the GPU's generator
-        saved["rng.cuda"] = torch.cuda.get_rng_state(device)
-    optimizer_meta: dict[str, Any] = {}
-    for name, optimizer in optimizers.items():
-        tensors, meta = optimizer_tensors(name, optimizer)
-        saved.update(tensors)
-        optimizer_meta[name] = meta
-    save_file(saved, str(tmp / "optimizer.safetensors"))
-    if extra is not None:
-        save_file({k: v.contiguous() for k, v in extra.items()}, str(tmp / "extra.safetensors"))
-    write_json(tmp / "state.json", {"step": step, "optimizers": optimizer_meta, **state})
+@contextmanager
+def _removed_if_it_fails(tmp: Path, run_dir: Path, folder: Path) -> Iterator[None]:
+    """A save that raises leaves nothing that looks like a checkpoint; a full disk says
+    so in one line (:class:`DiskFull`), naming the checkpoint kept."""
+    try:
+        yield
+    except Exception as exc:
+        shutil.rmtree(tmp, ignore_errors=True)
+        if is_disk_full(exc) and not isinstance(exc, DiskFull):
+            previous = latest_checkpoint(run_dir)
+            kept = f"the last checkpoint, {previous.name}, is kept" if previous else ""
+            raise disk_full(exc, f"checkpoint {folder}", kept) from exc
+        raise
 
 
 def latest_checkpoint(run_dir: Path) -> Path | None:
