@@ -69,7 +69,7 @@ def test_two_cell_benchmark_and_report(maze_data: Path, tmp_path: Path) -> None:
     unknown = runner.invoke(app, ["benchmark", "--methods", "ppo", "--out", str(out), *FAST])
     assert (
         unknown.exit_code == 2
-        and "method must be one of doctor, mtm, dt, dt_check, iql" in unknown.output
+        and "--methods must be one of doctor, mtm, dt, dt_check, iql" in unknown.output
     )
     # --dry-run says where each cell stands, from the files alone, and runs nothing.
     plan = runner.invoke(

@@ -43,7 +43,8 @@ def test_help_shows_the_extras_to_install() -> None:
 def test_unknown_task_and_missing_dataset_exit_2(minari_root: Path) -> None:
     runner = CliRunner()
     unknown = runner.invoke(app, ["data", "build", "maze3d"])
-    assert unknown.exit_code == 2 and "unknown task" in unknown.output
+    assert unknown.exit_code == 2 and "--task must be one of maze2d-umaze" in unknown.output
+    assert "got 'maze3d'" in unknown.output
     missing = runner.invoke(app, ["data", "info", "maze2d-large"])
     assert missing.exit_code == 2 and "doctor-rl data build maze2d-large" in missing.output
 

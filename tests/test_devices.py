@@ -64,8 +64,8 @@ def test_a_device_this_machine_lacks_is_refused_in_one_line(
     run = tmp_path / "run"
     trained = runner.invoke(app, ["train", "--preset", "tiny", "--out", str(run), "--quiet", *bad])
     assert trained.exit_code == 2, trained.output
-    # The device's own message (the tmp path holds the word "device" too, so name the field)
-    assert "config.runtime.device" in trained.output and "Traceback" not in trained.output
+    # The device's own message, naming the option (checked before the config is built)
+    assert f"error: --device '{bad[1]}'" in trained.output and "Traceback" not in trained.output
     assert not run.exists()
     if not torch.cuda.is_available():
         with pytest.raises(ValueError, match="sees no CUDA GPU"):

@@ -386,7 +386,7 @@ def test_cli_train_refuses_an_unknown_value_design_in_one_line(tmp_path: Path) -
     )
     assert result.exit_code == 2
     assert result.output.strip().splitlines() == [
-        "error: value_design must be one of causal, paper, iql, got 'typo'"
+        "error: --value-design must be one of causal, paper, iql, got 'typo'"
     ]
     assert not out.exists()
 
