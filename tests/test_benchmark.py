@@ -266,7 +266,7 @@ def test_report_sums_each_family_apart_in_the_papers_order(tmp_path: Path) -> No
         _write_cell(tmp_path / "cells" / f"{i}.json", task, "doctor", 0, score, score)
     summary = report(tmp_path)
     assert summary["tasks"] == ["hopper-medium", "walker2d-medium", "maze2d-umaze"]
-    last = format_table(summary).split("best checkpoint")[0]
+    last = format_table(summary).split("mean of the last 3")[0]  # the first table
     rows = [line.split(" | ")[0].lstrip("| ") for line in last.splitlines() if "| " in line]
     assert rows[1:] == [
         "hopper-medium",
@@ -457,3 +457,27 @@ def test_report_sums_every_method_over_the_same_cells_when_seeds_differ(tmp_path
     assert "| **Matched sum, locomotion** | 41.0 | 61.0 |" in best
     assert "Matched sum, locomotion: hopper-medium (seeds 0)." in text
     assert "Matched sum, maze2d" not in text  # both methods have the same cells there
+
+
+def test_eval_every_sets_the_evaluated_checkpoints_and_the_report_labels_three_scores(
+    maze_data: Path, tmp_path: Path
+) -> None:
+    """E1 v03's protocol (issue 39 item 5): checkpoints evaluated every --eval-every
+    steps; the report gives the last checkpoint, the mean of the last 3 evaluated and
+    the best, each labelled."""
+    out = tmp_path / "bench"
+    args = ["benchmark", "--methods", "dt", "--out", str(out), "--eval-every", "2", *FAST]
+    done = CliRunner().invoke(app, args)
+    assert done.exit_code == 0, done.output
+    cell = json.loads((out / "cells" / "maze2d-umaze__dt__s0.json").read_text())
+    assert [c["step"] for c in cell["checkpoints"]] == [2, 4, 6]
+    assert cell["cell"]["eval_every"] == 2 and cell["config"]["runtime"]["checkpoint_every"] == 2
+    summary = json.loads((out / "benchmark.json").read_text())
+    entry = summary["table"]["maze2d-umaze"]["dt"]
+    mean3 = sum(c["normalized_mean"] for c in cell["checkpoints"]) / 3
+    assert entry["last3"]["mean"] == pytest.approx(mean3)
+    assert entry["last"]["mean"] == pytest.approx(cell["last"]["normalized_mean"])
+    table = (out / "benchmark.md").read_text()
+    for title in ("last checkpoint", "mean of the last 3 evaluated", "best checkpoint (picked"):
+        assert f"Normalised score, {title}" in table, table
+    assert "2 episodes per checkpoint" in table

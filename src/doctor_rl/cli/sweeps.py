@@ -34,6 +34,13 @@ def benchmark_command(
     episodes: Annotated[int, typer.Option(help="Evaluation episodes per checkpoint.")] = 10,
     num_candidates: Annotated[int, typer.Option(help="Doctor's N at evaluation.")] = 64,
     steps: Annotated[int | None, typer.Option(help="Override the preset's step count.")] = None,
+    eval_every: Annotated[
+        int | None,
+        typer.Option(
+            help="Steps between evaluated checkpoints (E1 v03: 2500); default: the preset's "
+            "checkpoint interval."
+        ),
+    ] = None,
     executor: Annotated[str, typer.Option(help="local (sequential) or ray.")] = "local",
     address: Annotated[
         str | None, typer.Option(help="Ray cluster address (default: start a local one).")
@@ -70,6 +77,7 @@ def benchmark_command(
             episodes=episodes,
             num_candidates=num_candidates,
             overrides=overrides,
+            eval_every=eval_every,
         )
         states = [cell_state(cell, Path(out)) for cell in cells]
         for index, (cell, state) in enumerate(zip(cells, states, strict=True)):
@@ -89,6 +97,7 @@ def benchmark_command(
         address=address,
         progress=not quiet,
         command="doctor-rl " + " ".join(sys.argv[1:]),
+        eval_every=eval_every,
         **overrides,
     )
     typer.echo(format_table(summary))

@@ -39,6 +39,9 @@ class Cell:
     episodes: int = 10  # evaluation episodes per checkpoint, seeded 0…episodes−1
     num_candidates: int = 64  # Doctor's N at evaluation
     overrides: dict[str, Any] = field(default_factory=dict)  # TrainConfig fields
+    # Steps between evaluated checkpoints (the run checkpoints at this interval; E1 v03:
+    # 2500, 8 checkpoints of a 20k run). None: the preset's checkpoint interval.
+    eval_every: int | None = None
 
     @property
     def name(self) -> str:
@@ -91,7 +94,7 @@ def _train_d3rlpy(cell: Cell, run_dir: Path) -> tuple[Any, None, list[Path]]:
     from doctor_rl.data.loaders import load as load_dataset
     from doctor_rl.methods import preset
 
-    ours = preset(cell.preset, task=cell.task, seed=cell.seed, **cell.overrides)
+    ours = preset(cell.preset, task=cell.task, seed=cell.seed, **_cadence(cell), **cell.overrides)
     config = BaselineConfig(
         task=cell.task,
         method=cell.method,
@@ -173,8 +176,13 @@ def cell_config(cell: Cell) -> TrainConfig:
         seed=cell.seed,
         # Every checkpoint is evaluated (the learning curves), and evaluated again when
         # the double-check config changes: a cell keeps them all.
-        **{"keep_checkpoints": 0, **cell.overrides},
+        **{"keep_checkpoints": 0, **_cadence(cell), **cell.overrides},
     )
+
+
+def _cadence(cell: Cell) -> dict[str, Any]:
+    """A cell with ``eval_every`` checkpoints (so evaluates) at that interval."""
+    return {} if cell.eval_every is None else {"checkpoint_every": cell.eval_every}
 
 
 def _check_cell_config(cell: Cell, finished: dict[str, Any], path: Path) -> None:

@@ -37,6 +37,29 @@ def _train_wall(cell: dict[str, Any]) -> float | None:
     return summary_wall(Path(cell["run"]))
 
 
+# The three scores of a cell, each labelled in the report (issue 39 item 5): the last
+# checkpoint, the mean of the last three evaluated (less noisy than one checkpoint, and
+# chosen without looking at the scores), and the best (an upper bound: picked by score).
+SCORES = {
+    "last": "last checkpoint",
+    "last3": "mean of the last 3 evaluated checkpoints",
+    "best": "best checkpoint (picked by its score: an upper bound)",
+}
+
+
+def score(cell: dict[str, Any], which: str) -> float:
+    """A cell's normalised score by ``which`` (:data:`SCORES`); ``last3`` from its
+    checkpoints, so cells written before it was reported have it too."""
+    if which == "last3":
+        return float(np.mean([c["normalized_mean"] for c in cell["checkpoints"][-3:]]))
+    return float(cell[which]["normalized_mean"])
+
+
+def _episodes(summary: dict[str, Any]) -> str:
+    counts = summary.get("episodes") or []
+    return ", ".join(str(c) for c in counts) if counts else "10"
+
+
 def _mean_std(values: Sequence[float]) -> tuple[float, float]:
     array = np.asarray(values, dtype=np.float64)
     return float(array.mean()), float(array.std())
@@ -78,15 +101,14 @@ def report(out: Path) -> dict[str, Any]:
             if not mine:
                 continue
             entry: dict[str, Any] = {"seeds": sorted(c["cell"]["seed"] for c in mine)}
-            for which in ("last", "best"):
-                mean, std = _mean_std([c[which]["normalized_mean"] for c in mine])
+            for which in SCORES:
+                mean, std = _mean_std([score(c, which) for c in mine])
                 # Unrounded: the table rounds once, to what it shows (73.354 → 73.4, not
                 # 73.35 → "73.3").
                 entry[which] = {"mean": mean, "std": std}
             # Per seed (JSON keys are strings), for sums over the same cells (_matched).
             entry["by_seed"] = {
-                which: {str(c["cell"]["seed"]): c[which]["normalized_mean"] for c in mine}
-                for which in ("last", "best")
+                which: {str(c["cell"]["seed"]): score(c, which) for c in mine} for which in SCORES
             }
             walls = [w for w in map(_train_wall, mine) if w is not None]
             entry["curve"] = _curve(mine)
@@ -105,6 +127,8 @@ def report(out: Path) -> dict[str, Any]:
         if commands.exists()
         else [],
         "cells": [p.name for p in paths],
+        "episodes": sorted({int(c["cell"].get("episodes", 10)) for c in cells}),
+        "eval_every": sorted({c["cell"].get("eval_every") or 0 for c in cells}),
         "code_versions": sorted({c["code_version"] for c in cells}),
         "machine": cells[0]["machine"],
     }
@@ -153,7 +177,7 @@ def _matched(
             which: float(
                 sum(np.mean([table[t][m]["by_seed"][which][s] for s in shared[t]]) for t in shared)
             )
-            for which in ("last", "best")
+            for which in SCORES
         }
         for m in methods
     }
@@ -225,9 +249,10 @@ def format_table(summary: dict[str, Any]) -> str:
         family: _matched(table, methods, [t for t in tasks if _family(t) == family])
         for family in families
     }
-    for which, title in (("last", "last checkpoint"), ("best", "best checkpoint")):
+    for which in SCORES:
         lines += [
-            f"Normalised score, {title} (mean ± std over seeds; 10 episodes per checkpoint):",
+            f"Normalised score, {SCORES[which]} (mean ± std over seeds; "
+            f"{_episodes(summary)} episodes per checkpoint):",
             "",
             "| task | " + " | ".join(methods) + " |",
             "|" + "---|" * (len(methods) + 1),

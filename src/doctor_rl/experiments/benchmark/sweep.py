@@ -191,6 +191,7 @@ def run_benchmark(
     address: str | None = None,
     progress: bool = True,
     command: str = "",
+    eval_every: int | None = None,
     **overrides: Any,
 ) -> dict[str, Any]:
     if executor == "ray" and "threads" not in overrides:
@@ -203,6 +204,7 @@ def run_benchmark(
         episodes=episodes,
         num_candidates=num_candidates,
         overrides=dict(overrides),
+        eval_every=eval_every,
     )
     out.mkdir(parents=True, exist_ok=True)
     with _executor_session(executor, address, progress):  # one Ray session for both
