@@ -481,3 +481,19 @@ def test_eval_every_sets_the_evaluated_checkpoints_and_the_report_labels_three_s
     for title in ("last checkpoint", "mean of the last 3 evaluated", "best checkpoint (picked"):
         assert f"Normalised score, {title}" in table, table
     assert "2 episodes per checkpoint" in table
+
+
+def test_the_report_lists_the_cells_a_recorded_sweep_has_still_to_run(tmp_path: Path) -> None:
+    """A sweep spanning sessions: the report says which planned cells have no result."""
+    (tmp_path / "cells").mkdir()
+    _write_cell(tmp_path / "cells" / "hopper-medium__dt__s0.json", "hopper-medium", "dt", 0, 5, 5)
+    planned = ["hopper-medium__dt__s0", "hopper-medium__dt__s1", "maze2d-umaze__mtm__s0"]
+    command = {"id": "1", "command": "doctor-rl benchmark …", "wall_s": None, "cells": 3}
+    (tmp_path / "commands.json").write_text(
+        json.dumps({"commands": [command | {"planned": planned}]})
+    )
+    summary = report(tmp_path)
+    assert summary["missing"] == ["hopper-medium__dt__s1", "maze2d-umaze__mtm__s0"]
+    assert "Missing: 2 cells a recorded command planned have no result yet" in format_table(summary)
+    (tmp_path / "commands.json").write_text(json.dumps({"commands": [command]}))  # before 0.4
+    assert report(tmp_path)["missing"] == []

@@ -23,6 +23,14 @@ if TYPE_CHECKING:
     pass
 
 
+def summary_commands(out: Path) -> list[dict[str, Any]]:
+    """The sweeps recorded in ``out/commands.json`` (none if it is absent)."""
+    path = out / "commands.json"
+    if not path.exists():
+        return []
+    return list(require_keys(read_json_object(path), path, "commands")["commands"])
+
+
 def _train_wall(cell: dict[str, Any]) -> float | None:
     """A cell's training wall time. A cell whose invocation only reused a trained run
     (train_wall_s ≈ 0) takes the run's own — that run's last training segment (from its
@@ -118,14 +126,15 @@ def report(out: Path) -> dict[str, Any]:
             entry["dataset_hash"] = mine[0]["dataset"]["content_hash"]
             entry["label"] = mine[0]["dataset"].get("label")
             table.setdefault(task, {})[method] = entry
-    commands = out / "commands.json"
+    recorded = summary_commands(out)
+    planned = dict.fromkeys(name for entry in recorded for name in entry.get("planned", []))
+    done = {path.stem for path in paths}
     summary = {
+        "missing": [name for name in planned if name not in done],
         "tasks": tasks,
         "methods": methods,
         "table": table,
-        "commands": require_keys(read_json_object(commands), commands, "commands")["commands"]
-        if commands.exists()
-        else [],
+        "commands": recorded,
         "cells": [p.name for p in paths],
         "episodes": sorted({int(c["cell"].get("episodes", 10)) for c in cells}),
         "eval_every": sorted({c["cell"].get("eval_every") or 0 for c in cells}),
@@ -335,6 +344,13 @@ def format_table(summary: dict[str, Any]) -> str:
     for entry in summary["commands"]:
         wall = "stopped before the end" if entry["wall_s"] is None else f"{entry['wall_s']} s"
         lines.append(f"Command: `{entry['command']}` ({entry['cells']} cells, {wall})")
+    missing = summary.get("missing") or []
+    if missing:
+        lines += [
+            "",
+            f"Missing: {len(missing)} cells a recorded command planned have no result yet "
+            f"(run the command again to continue): {', '.join(missing)}.",
+        ]
     return "\n".join(lines) + "\n"
 
 

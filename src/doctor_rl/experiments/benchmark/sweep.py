@@ -227,7 +227,13 @@ def _run_recorded(
     # under a lock, and this sweep's entry is found again by its id.
     runs = out / "commands.json"
     entry_id = f"{os.getpid()}-{time.time_ns()}"
-    entry = {"id": entry_id, "command": command, "wall_s": None, "cells": len(cells)}
+    entry = {
+        "id": entry_id,
+        "command": command,
+        "wall_s": None,
+        "cells": len(cells),
+        "planned": [cell.name for cell in cells],  # what the report lists as missing
+    }
     update_json(runs, lambda payload: payload.setdefault("commands", []).append(entry))
     run_cells(cells, out, executor, address, progress)
     wall = round(time.perf_counter() - started, 1)
