@@ -1,0 +1,28 @@
+#!/usr/bin/env bash
+# E1 v03 (issue 39 item 5): hopper-medium, hopper-medium-replay, walker2d-medium-replay and
+# maze2d-umaze, MTM, DT and d3rlpy's IQL, 20,000 steps, 3 seeds, evaluated every 2,500
+# steps (8 checkpoints x 10 episodes), on data built in the portable mode. Doctor's cells
+# join once the double-check issue (38) has landed. Every cell resumes (a finished one is
+# skipped, a stopped one continues from its last checkpoint), so the script is run again
+# each session; the cells' JSONs are copied into the results folder as they finish.
+#
+#   bash benchmarks/e1/run_v03.sh [OUT]          # OUT defaults to /work/runs/e1-v03
+#   bash benchmarks/e1/run_v03.sh --dry-run      # what is done and what is left
+#
+# Needs the four datasets (`doctor-rl data build TASK`, ~50 min each for the locomotion
+# ones on one core) and d3rlpy's venv (`doctor-rl baselines setup-d3rlpy`).
+set -euo pipefail
+dry=()
+if [[ ${1:-} == --dry-run ]]; then dry=(--dry-run); shift; fi
+out=${1:-/work/runs/e1-v03}
+results=docs/results/e1_benchmark/v03_cpu20k
+export OMP_NUM_THREADS=1
+doctor-rl benchmark --tasks hopper-medium,hopper-medium-replay,walker2d-medium-replay,maze2d-umaze \
+  --methods mtm,dt,iql --seeds 3 --preset cpu --steps 20000 --eval-every 2500 --episodes 10 \
+  --threads 1 --out "$out" --quiet "${dry[@]}"
+if [[ ${#dry[@]} -eq 0 ]]; then
+  mkdir -p "$results/cells"
+  cp "$out"/cells/*.json "$results/cells/"
+  cp "$out"/commands.json "$results/" 2>/dev/null || true
+  doctor-rl report "$results"
+fi
