@@ -185,6 +185,9 @@ RECORDED_BUILDS: tuple[RecordedBuild, ...] = (
         "docs/results/datasets/build_hashes_check_maze2d.json",
         # built with MuJoCo 4.0.1 and 4.1.0 on 2026-12-16: the same hash
         also_reproduced_with={"mujoco": ("4.1.0",)},
+        # built in the portable mode on an AMD EPYC host on 2026-12-21: the same hash
+        # (no torch in the recipe; build_hashes_portable.json)
+        modes=("native", "portable"),
     ),
 )
 
