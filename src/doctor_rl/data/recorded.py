@@ -189,6 +189,17 @@ RECORDED_BUILDS: tuple[RecordedBuild, ...] = (
         # (no torch in the recipe; build_hashes_portable.json)
         modes=("native", "portable"),
     ),
+    RecordedBuild(
+        "maze2d-large",
+        0,
+        4_000_000,
+        "818d84334a72d2ede9ed12a2d1b955e6f8b343997151ef69acc43a6e00969cf5",
+        PORTABLE,
+        # first recorded in the portable mode on an AMD EPYC host on 2026-12-21
+        # (check_build_hashes --record). The native build of 2026-12-16 printed the same
+        # first 12 digits (docs/datasets.md), but its full hash was not kept.
+        modes=("portable",),
+    ),
 )
 
 
