@@ -75,26 +75,17 @@ class ModelConfig:
     return_token: ReturnToken = "return_to_go"
 
     def __post_init__(self) -> None:
-        for name in (
-            "width",
-            "encoder_layers",
-            "decoder_layers",
-            "heads",
-            "max_timestep",
-            "value_width",
-        ):
-            value = getattr(self, name)
-            if isinstance(value, bool) or not isinstance(value, int) or value < 1:
-                raise ValueError(f"model.{name} must be a positive integer, got {value!r}")
         for name, most in (
             ("width", WIDTH_MAX),
-            ("value_width", WIDTH_MAX),
             ("encoder_layers", LAYERS_MAX),
             ("decoder_layers", LAYERS_MAX),
             ("heads", WIDTH_MAX),
             ("max_timestep", COUNT_MAX),
+            ("value_width", WIDTH_MAX),
         ):
-            require_int(f"model.{name}", getattr(self, name), 1, most)
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, int) or not 1 <= value <= most:
+                raise ValueError(f"model.{name} must be a positive integer ≤ {most}, got {value!r}")
         if self.width % self.heads:
             raise ValueError(
                 f"model.width ({self.width}) must be a multiple of model.heads ({self.heads})"
@@ -227,21 +218,22 @@ class TrainConfig:
             raise ValueError(f"discount must be in (0, 1], got {self.discount}")
         for name in ("batch_size", "steps", "td_steps"):
             value = getattr(self, name)
-            if isinstance(value, bool) or not isinstance(value, int) or value < 1:
-                raise ValueError(f"{name} must be a positive integer, got {value!r}")
+            if isinstance(value, bool) or not isinstance(value, int) or not 1 <= value <= COUNT_MAX:
+                raise ValueError(f"{name} must be a positive integer ≤ {COUNT_MAX}, got {value!r}")
         for name in ("td_weight", "order_weight"):
             value = getattr(self, name)
             if not (math.isfinite(value) and value >= 0):
                 raise ValueError(f"{name} must be finite and ≥ 0, got {value!r}")
-        for name in ("lr", "value_lr", "grad_clip", "target_ema", "order_noise"):
+        for name in ("lr", "value_lr", "grad_clip", "order_noise"):
             value = getattr(self, name)
             if not (math.isfinite(value) and value > 0):
                 raise ValueError(f"{name} must be a finite positive number, got {value!r}")
         self._check_ranges()
 
     def _check_ranges(self) -> None:
-        """The fields the checks above leave open: bounds above the counts, the rates and
-        decays, the window length (a negative one reached ``torch.zeros`` in ``eval``)."""
+        """The fields the checks above leave open: the seed, warm-up, the rates and
+        decays (``target_ema`` in (0, 1]), the window length (a negative one reached
+        ``torch.zeros`` in ``eval``)."""
         if not isinstance(self.task, str) or not self.task.strip():
             raise ValueError(f"task must be a task name, got {self.task!r}")
         if self.dataset is not None and (
@@ -250,8 +242,6 @@ class TrainConfig:
             raise ValueError(f"dataset must be a dataset spec or null, got {self.dataset!r}")
         if self.context is not None:
             require_int("context", self.context, 1, CONTEXT_MAX)
-        for name in ("batch_size", "steps", "td_steps"):
-            require_int(name, getattr(self, name))
         require_int("warmup_steps", self.warmup_steps, 0)
         require_int("seed", self.seed, 0, SEED_MAX)
         require_real("lr_floor", self.lr_floor, 0.0, 1.0)

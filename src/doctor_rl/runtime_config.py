@@ -6,7 +6,7 @@ from __future__ import annotations
 import dataclasses
 from dataclasses import dataclass
 
-from doctor_rl.records import require_int
+from doctor_rl.records import COUNT_MAX
 
 THREADS_MAX = 1024  # as --threads (doctor_rl.cli.options)
 
@@ -31,21 +31,26 @@ class RuntimeConfig:
     def __post_init__(self) -> None:
         for name in ("checkpoint_every", "log_every"):
             value = getattr(self, name)
-            if isinstance(value, bool) or not isinstance(value, int) or value < 1:
-                raise ValueError(f"runtime.{name} must be a positive integer, got {value!r}")
-            require_int(f"runtime.{name}", value)
+            if isinstance(value, bool) or not isinstance(value, int) or not 1 <= value <= COUNT_MAX:
+                raise ValueError(
+                    f"runtime.{name} must be a positive integer ≤ {COUNT_MAX}, got {value!r}"
+                )
         keep = self.keep_checkpoints
-        if isinstance(keep, bool) or not isinstance(keep, int) or keep < 0:
+        if isinstance(keep, bool) or not isinstance(keep, int) or not 0 <= keep <= COUNT_MAX:
             raise ValueError(
-                f"runtime.keep_checkpoints must be 0 (keep all) or a positive integer, got {keep!r}"
+                "runtime.keep_checkpoints must be 0 (keep all) or a positive integer "
+                f"≤ {COUNT_MAX}, got {keep!r}"
             )
-        require_int("runtime.keep_checkpoints", keep, 0)
-        if self.threads is not None and self.threads < 1:
+        threads = self.threads
+        if threads is not None and (
+            isinstance(threads, bool)
+            or not isinstance(threads, int)
+            or not 1 <= threads <= THREADS_MAX
+        ):
             raise ValueError(
-                f"runtime.threads must be a positive integer or None, got {self.threads!r}"
+                f"runtime.threads must be a positive integer ≤ {THREADS_MAX} or None, "
+                f"got {threads!r}"
             )
-        if self.threads is not None:
-            require_int("runtime.threads", self.threads, 1, THREADS_MAX)
         if not isinstance(self.device, str) or not self.device.strip():
             raise ValueError(f"runtime.device must be a torch device name, got {self.device!r}")
 

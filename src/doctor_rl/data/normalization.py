@@ -16,7 +16,6 @@ from doctor_rl.records import (
     RecordError,
     from_record,
     read_json_object,
-    require_int,
     require_real,
 )
 
@@ -126,9 +125,10 @@ class Normalization:
             value = getattr(self, name)
             if value is not None and not (math.isfinite(value) and value >= 0):
                 raise ValueError(f"{name} must be finite and ≥ 0, got {value!r}")
-        if self.max_timestep < 0:
-            raise ValueError(f"max_timestep must be at least 0, got {self.max_timestep}")
-        require_int("max_timestep", self.max_timestep, 0)
+        if isinstance(self.max_timestep, bool) or not 0 <= self.max_timestep <= COUNT_MAX:
+            raise ValueError(
+                f"max_timestep must be at least 0 and at most {COUNT_MAX}, got {self.max_timestep}"
+            )
         for name in ("dataset_return_min", "dataset_return_max", "dataset_return_median"):
             require_real(name, getattr(self, name))
         returns = (self.dataset_return_min, self.dataset_return_median, self.dataset_return_max)
