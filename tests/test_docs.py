@@ -79,3 +79,45 @@ def test_the_results_index_lists_provenance_and_refuses_a_folder_without_a_page(
         in (tmp_path / "README.md").read_text()
     )
     assert CliRunner().invoke(app, ["results", str(tmp_path), "--check"]).exit_code == 0
+
+
+def test_a_manifest_puts_each_variants_settings_in_the_readme_and_is_checked(
+    tmp_path: Path,
+) -> None:
+    """Issue 41 item 5: a folder's variants carry their settings in a manifest, read from
+    each variant's result file; the table refuses a missing or unlisted variant and an
+    option the variant's command does not hold."""
+    import json
+
+    import pytest
+
+    from doctor_rl.experiments.results_index import write_index
+    from doctor_rl.records import RecordError
+
+    folder = tmp_path / "e9_variants"
+    (folder / "v01" / "wide").mkdir(parents=True)
+    (folder / "README.md").write_text("# Variants\n\nWhat was run.\n")
+    record = {"command": "doctor-rl probe --delta 0.5 --steps 20", "task": "hopper", "delta": 0.5}
+    (folder / "v01" / "wide" / "probe.json").write_text(json.dumps(record))
+    variant = {"folder": "v01/wide", "version": "0.1", "question": "a wider δ"}
+    spec = {"result_file": "probe.json", "columns": {"task": "task", "delta": "δ"}}
+    manifest = folder / "manifest.json"
+    manifest.write_text(json.dumps({**spec, "variants": [{**variant, "options": ["--steps 20"]}]}))
+    write_index(tmp_path)
+    page = (folder / "README.md").read_text()
+    row = next(line for line in page.splitlines() if line.startswith("| [`v01/wide/`]"))
+    assert row == "| [`v01/wide/`](v01/wide/) | 0.1 | a wider δ | hopper | 0.5 | `--steps 20` |"
+
+    manifest.write_text(json.dumps({**spec, "variants": [{**variant, "options": ["--steps 9"]}]}))
+    with pytest.raises(RecordError, match=r"option '--steps 9' is not in the command"):
+        write_index(tmp_path)
+    (folder / "v01" / "narrow").mkdir()
+    (folder / "v01" / "narrow" / "probe.json").write_text(json.dumps(record))
+    manifest.write_text(json.dumps({**spec, "variants": [{**variant, "options": []}]}))
+    with pytest.raises(RecordError, match=r"variant folders not in the manifest: v01/narrow"):
+        write_index(tmp_path)
+    gone = {"folder": "v02/gone", "version": "0.2", "question": "?", "options": []}
+    listed = [{**variant, "options": []}, {**variant, "folder": "v01/narrow", "options": []}]
+    manifest.write_text(json.dumps({**spec, "variants": [*listed, gone]}))
+    with pytest.raises(RecordError, match=r"variant 'v02/gone': .*probe\.json does not exist"):
+        write_index(tmp_path)

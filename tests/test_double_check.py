@@ -167,7 +167,7 @@ def test_shifted_candidates_change_q_only_past_the_first_step(agent: Agent) -> N
 
 def test_q_is_fp32_under_bf16_proposals(agent: Agent) -> None:
     """With the bf16 reconstruction pass (``bf16=True``), the candidates' q are still the
-    fp32 value of their actions: in bf16 they would tie (docs/alignment.md)."""
+    fp32 value of their actions: in bf16 they would tie (docs/log/v0.1.md)."""
     config = DoubleCheckConfig(num_candidates=32, return_window=20.0, bf16=True)
     policy = agent.batched_policy(np.array([10.0]), config, seed=2)
     env = make_env(agent.task)

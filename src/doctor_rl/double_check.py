@@ -79,7 +79,7 @@ class DoubleCheckConfig:
     # bf16 autocast of the reconstruction pass that proposes the N actions (≈ 1.5–2×
     # faster at N ≥ 32 here). Off by default: bf16 rounds the candidate actions to ≈ 3
     # digits, more than ±δ moves them, so their differences become rounding noise
-    # (docs/alignment.md). The value pass and the choice are always fp32 (see ``act``).
+    # (docs/log/v0.1.md). The value pass and the choice are always fp32 (see ``act``).
     bf16: bool = False
 
     def __post_init__(self) -> None:
@@ -218,7 +218,7 @@ class BatchedDoctorPolicy(ReturnConditionedHistory):
         if self.config.values:
             # The value pass and the choice run in fp32 whatever ``bf16`` says: the N
             # candidates' q differ by far less than bf16's resolution (≈ 3 digits),
-            # and in bf16 they tie at most steps (docs/alignment.md, q resolution).
+            # and in bf16 they tie at most steps (docs/log/v0.1.md, q resolution).
             # One value pass per history serves all N candidates, so this costs little.
             # (``paper`` design: its latents come from the reconstruction pass above.)
             with torch.autocast(device.type, enabled=False):

@@ -16,6 +16,7 @@ from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
+from doctor_rl.experiments.results_manifest import variants_table
 from doctor_rl.files import write_text_atomic
 from doctor_rl.records import RecordError
 
@@ -111,7 +112,7 @@ def _describe(path: Path) -> dict[str, str]:
 
 def generated_part(folder: Path) -> str:
     """The file list below the marker of ``folder``'s README.md."""
-    lines = [MARKER, "", "## Files", ""]
+    lines = [MARKER, "", *variants_table(folder), "## Files", ""]
     subfolders = sorted(p for p in folder.iterdir() if p.is_dir())
     for sub in subfolders:
         count = sum(1 for p in sub.rglob("*") if p.is_file())
