@@ -10,10 +10,10 @@ import pytest
 import torch
 
 import doctor_rl
-from doctor_rl.baselines.dt import BatchedDTPolicy, DecisionTransformer
 from doctor_rl.config import ModelConfig
 from doctor_rl.data.dataset import EpisodeDataset
-from doctor_rl.double_check import BatchedDoctorPolicy, DoubleCheckConfig
+from doctor_rl.doctor.double_check import BatchedDoctorPolicy, DoubleCheckConfig
+from doctor_rl.dt.model import BatchedDTPolicy, DecisionTransformer
 from doctor_rl.evaluate import evaluate
 from doctor_rl.experiments.metrics import (
     alignment_metrics,
@@ -163,7 +163,7 @@ def test_dt_with_the_double_check_trains_resumes_and_chooses_by_q(
     from safetensors.torch import load_file
 
     from doctor_rl.agent import load
-    from doctor_rl.baselines.dt_check import CheckedDT
+    from doctor_rl.dt.check import CheckedDT
 
     config = preset("tiny", method="dt_check")
     straight = Trainer(config, tmp_path / "a", dataset=tiny_maze, progress=False)

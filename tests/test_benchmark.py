@@ -11,6 +11,7 @@ import pytest
 from typer.testing import CliRunner
 
 from doctor_rl.cli import app
+from doctor_rl.core.files import locked
 from doctor_rl.data.validate import DatasetError
 from doctor_rl.experiments.benchmark import (
     Cell,
@@ -21,7 +22,6 @@ from doctor_rl.experiments.benchmark import (
     run_cell,
     run_cells,
 )
-from doctor_rl.files import locked
 from doctor_rl.methods import preset
 from doctor_rl.train import Trainer
 
@@ -374,7 +374,7 @@ def test_compute_table_has_every_row(tmp_path: Path) -> None:
 
 
 def test_d3rlpy_baselines_train_in_their_own_environment(maze_data: Path, tmp_path: Path) -> None:
-    from doctor_rl.baselines.d3rlpy_adapter import d3rlpy_python
+    from doctor_rl.external.d3rlpy_adapter import d3rlpy_python
 
     try:
         d3rlpy_python()
@@ -416,8 +416,8 @@ def test_a_d3rlpy_server_slow_to_exit_is_killed_not_raised(
     (TimeoutExpired after every answer was in); now the idle server is killed."""
     import sys
 
-    from doctor_rl.baselines import d3rlpy_adapter
     from doctor_rl.data.normalization import Normalization
+    from doctor_rl.external import d3rlpy_adapter
 
     server = tmp_path / "server.py"  # says ready, takes the stop request, never exits
     server.write_text(

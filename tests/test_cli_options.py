@@ -13,7 +13,7 @@ from typer.testing import CliRunner
 from doctor_rl import cli
 from doctor_rl.cli import app, options
 from doctor_rl.cli.options import _AT_LEAST
-from doctor_rl.double_check import DoubleCheckConfig
+from doctor_rl.doctor.double_check import DoubleCheckConfig
 
 
 def _commands(group: typing.Any = app, prefix: tuple[str, ...] = ()) -> typing.Iterator[typing.Any]:

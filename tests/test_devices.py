@@ -12,9 +12,9 @@ from typer.testing import CliRunner
 
 import doctor_rl
 from doctor_rl.cli import app
+from doctor_rl.core.devices import torch_device
 from doctor_rl.data.dataset import EpisodeDataset
-from doctor_rl.devices import torch_device
-from doctor_rl.double_check import DoubleCheckConfig
+from doctor_rl.doctor.double_check import DoubleCheckConfig
 from doctor_rl.evaluate import evaluate
 from doctor_rl.methods import preset
 from doctor_rl.train import Trainer

@@ -91,8 +91,8 @@ def test_a_manifest_puts_each_variants_settings_in_the_readme_and_is_checked(
 
     import pytest
 
+    from doctor_rl.core.records import RecordError
     from doctor_rl.experiments.results_index import write_index
-    from doctor_rl.records import RecordError
 
     folder = tmp_path / "e9_variants"
     (folder / "v01" / "wide").mkdir(parents=True)

@@ -14,7 +14,11 @@ import doctor_rl
 from doctor_rl.agent import Agent
 from doctor_rl.cli import app
 from doctor_rl.data.dataset import EpisodeDataset
-from doctor_rl.double_check import BatchedDoctorPolicy, DoubleCheckConfig, candidate_return_windows
+from doctor_rl.doctor.double_check import (
+    BatchedDoctorPolicy,
+    DoubleCheckConfig,
+    candidate_return_windows,
+)
 from doctor_rl.envs import make_env
 from doctor_rl.evaluate import evaluate, evaluate_targets
 from doctor_rl.experiments.controls import selection_mode
@@ -415,7 +419,7 @@ def test_the_core_knows_the_papers_rules_and_the_controls_come_with_the_experime
     import sys
 
     probe = (
-        "from doctor_rl.double_check import DoubleCheckConfig\n"
+        "from doctor_rl.doctor.double_check import DoubleCheckConfig\n"
         "for mode in ('alignment', 'max', 'boltzmann'): DoubleCheckConfig(mode=mode)\n"
         "for field, value in (('mode', 'random'), ('candidate_history', 'shifted')):\n"
         "    try:\n"

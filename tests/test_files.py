@@ -6,7 +6,7 @@ from pathlib import Path
 
 import pytest
 
-from doctor_rl.files import atomic_path, update_json, write_json
+from doctor_rl.core.files import atomic_path, update_json, write_json
 
 
 def test_write_json_leaves_no_temporary_file_and_spares_another_writers(tmp_path: Path) -> None:

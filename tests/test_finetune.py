@@ -13,7 +13,7 @@ from typer.testing import CliRunner
 import doctor_rl
 from doctor_rl.cli import app
 from doctor_rl.data.dataset import EpisodeDataset
-from doctor_rl.double_check import boltzmann_choice
+from doctor_rl.doctor.double_check import boltzmann_choice
 from doctor_rl.experiments.online import format_report, score_at, table
 from doctor_rl.finetune import FinetuneConfig, FineTuner, TrajectoryBuffer, read_csv
 from doctor_rl.methods import preset

@@ -32,12 +32,12 @@ from typer.testing import CliRunner
 from doctor_rl.agent import Agent
 from doctor_rl.cli import app
 from doctor_rl.config import ModelConfig, TrainConfig
+from doctor_rl.core.records import RecordError
 from doctor_rl.data.dataset import EpisodeDataset
 from doctor_rl.data.loaders import load_hdf5, save_hdf5
 from doctor_rl.data.normalization import Normalization
 from doctor_rl.data.validate import DatasetError
 from doctor_rl.methods import preset
-from doctor_rl.records import RecordError
 from doctor_rl.train import Trainer
 
 CASES = int(os.environ.get("HOSTILE_CASES", "100"))

@@ -16,14 +16,15 @@ LAYERS: list[tuple[str, set[str]]] = [
         "base",
         {
             "doctor_rl._version",
-            "doctor_rl.files",
-            "doctor_rl.records",
-            "doctor_rl.stats",
-            "doctor_rl.provenance",
+            "doctor_rl.core",
+            "doctor_rl.core.files",
+            "doctor_rl.core.records",
+            "doctor_rl.core.stats",
+            "doctor_rl.core.provenance",
             "doctor_rl.tasks",
             "doctor_rl.envs",
-            "doctor_rl.optimizer_state",
-            "doctor_rl.devices",
+            "doctor_rl.core.optimizer_state",
+            "doctor_rl.core.devices",
         },
     ),
     ("data", {"doctor_rl.data"}),  # the package and everything in it
@@ -31,22 +32,24 @@ LAYERS: list[tuple[str, set[str]]] = [
         "model",
         {
             "doctor_rl.config",
-            "doctor_rl.runtime_config",
-            "doctor_rl.model",
-            "doctor_rl.value",
-            "doctor_rl.doctor",
-            "doctor_rl.checkpoint",
-            "doctor_rl.run_folder",
-            "doctor_rl.run_guard",
+            "doctor_rl.core.runtime_config",
+            "doctor_rl.doctor.model",
+            "doctor_rl.doctor.value",
+            "doctor_rl.doctor.network",
+            "doctor_rl.core.checkpoint",
+            "doctor_rl.core.run_folder",
+            "doctor_rl.core.run_guard",
         },
     ),
     (
         "methods",
         {
             "doctor_rl.history",
-            "doctor_rl.selection",
-            "doctor_rl.double_check",
-            "doctor_rl.baselines",
+            "doctor_rl.doctor.selection",
+            "doctor_rl.doctor.double_check",
+            "doctor_rl.doctor",  # its method (Doctor, MTM); the rest is listed above
+            "doctor_rl.dt",
+            "doctor_rl.external",
             "doctor_rl.methods",
             "doctor_rl.train",
             "doctor_rl.agent",
@@ -106,8 +109,8 @@ def test_the_check_sees_an_upward_import(tmp_path: Path) -> None:
     probe = tmp_path / "probe.py"
     probe.write_text("def f():\n    from doctor_rl.experiments.metrics import spearman\n")
     assert _imports(probe) == {"doctor_rl.experiments.metrics"}
-    assert _layer("doctor_rl.experiments.metrics") > _layer("doctor_rl.doctor")
-    assert _layer("doctor_rl.data.behaviour") < _layer("doctor_rl.checkpoint")
+    assert _layer("doctor_rl.experiments.metrics") > _layer("doctor_rl.doctor.network")
+    assert _layer("doctor_rl.data.behaviour") < _layer("doctor_rl.core.checkpoint")
 
 
 # Issue 24: no source file over ~400 lines (the last three over it were split into

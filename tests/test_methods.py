@@ -16,7 +16,7 @@ import torch
 import doctor_rl
 from doctor_rl.config import Method
 from doctor_rl.data.dataset import EpisodeDataset
-from doctor_rl.double_check import DoubleCheckConfig
+from doctor_rl.doctor.double_check import DoubleCheckConfig
 from doctor_rl.envs import make_env
 from doctor_rl.methods import METHODS, get_method, preset
 from doctor_rl.tasks import get_task
@@ -105,8 +105,8 @@ def test_acting_sees_what_training_showed(
     timestep. A history that drifted from the training windows by one step, a return
     token updated differently from the data's return-to-go, or timesteps counted from
     elsewhere would all break this."""
-    from doctor_rl.baselines.dt import DecisionTransformer
-    from doctor_rl.model import inference_view
+    from doctor_rl.doctor.model import inference_view
+    from doctor_rl.dt.model import DecisionTransformer
     from doctor_rl.train import batch_to_tensors
 
     config = preset("tiny", method=name)  # type: ignore[arg-type]

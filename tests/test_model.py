@@ -7,8 +7,7 @@ import pytest
 import torch
 
 from doctor_rl.config import ModelConfig
-from doctor_rl.doctor import Doctor
-from doctor_rl.model import (
+from doctor_rl.doctor.model import (
     ACTION,
     RETURN,
     STATE,
@@ -18,6 +17,7 @@ from doctor_rl.model import (
     sample_training_mask,
     token_index,
 )
+from doctor_rl.doctor.network import Doctor
 
 K, OBS, ACT = 6, 4, 2
 
@@ -158,10 +158,10 @@ def test_the_average_token_is_what_the_model_embeds_and_reconstructs() -> None:
     """``model.return_token = "average"``: the masked model (and DT) given return-to-go
     R at timestep t computes what the return-to-go model computes given
     ``R · H / (H − t)``, and MTM's loss reconstructs that token, not R."""
-    from doctor_rl.baselines.dt import DecisionTransformer
     from doctor_rl.config import TrainConfig
     from doctor_rl.data.normalization import token_factor
-    from doctor_rl.doctor import joint_loss
+    from doctor_rl.doctor.network import joint_loss
+    from doctor_rl.dt.model import DecisionTransformer
 
     torch.manual_seed(0)
     plain = ModelConfig(width=32, heads=2, dropout=0.0, value_width=32, max_timestep=20)
@@ -293,7 +293,7 @@ def test_ema_moves_what_the_target_reads_and_its_bootstrap_is_unchanged(design: 
     whose every parameter was averaged."""
     import copy
 
-    from doctor_rl.doctor import ema_update, target_parameter_names
+    from doctor_rl.doctor.network import ema_update, target_parameter_names
 
     online = _doctor(design)
     target = copy.deepcopy(online)
@@ -336,7 +336,7 @@ def test_block_forward_is_pytorchs_layer(causal: bool, rows: slice | None) -> No
     """``block_forward`` computes what ``nn.TransformerEncoderLayer`` does (with the
     same parameters), at every token or at ``rows`` only; in training mode its dropout
     is active and the gradients match."""
-    from doctor_rl.model import block_forward, transformer_blocks
+    from doctor_rl.doctor.model import block_forward, transformer_blocks
 
     torch.manual_seed(0)
     layer = transformer_blocks(ModelConfig(width=32, heads=4, dropout=0.0), 1).layers[0]
@@ -368,7 +368,7 @@ def test_cpu_dropout_drops_the_rate_and_keeps_the_mean() -> None:
     """The CPU dropout (16-bit integer masks): a share ``rate`` of the values dropped, the
     rest scaled so the mean is kept, the gradient is the same mask and scale, the draws
     follow torch's seed, and outside training it is the identity."""
-    from doctor_rl.model import dropout
+    from doctor_rl.doctor.model import dropout
 
     x = torch.ones(1000, 1000, requires_grad=True)
     torch.manual_seed(3)

@@ -2,7 +2,7 @@
 
 import pytest
 
-from doctor_rl import provenance
+from doctor_rl.core import provenance
 
 
 def test_code_version_is_the_one_read_when_the_process_started(

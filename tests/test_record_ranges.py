@@ -18,13 +18,13 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from doctor_rl.baselines.d3rlpy_adapter import BaselineConfig
 from doctor_rl.config import ModelConfig, RuntimeConfig, TrainConfig
+from doctor_rl.core.records import from_record
 from doctor_rl.data.normalization import Normalization
-from doctor_rl.double_check import DoubleCheckConfig
+from doctor_rl.doctor.double_check import DoubleCheckConfig
+from doctor_rl.external.d3rlpy_adapter import BaselineConfig
 from doctor_rl.finetune.config import FinetuneConfig
 from doctor_rl.methods import preset
-from doctor_rl.records import from_record
 
 # Where a boundary value is allowed, by (record, field): zero, or any negative number
 # (returns can be negative). Everything else must be positive.

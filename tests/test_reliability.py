@@ -19,13 +19,13 @@ import torch
 from safetensors.torch import load_file
 from typer.testing import CliRunner
 
-from doctor_rl import checkpoint, files
 from doctor_rl.agent import load
 from doctor_rl.cli import app
+from doctor_rl.core import checkpoint, files
+from doctor_rl.core.run_guard import LOCK_NAME, RunBusy, run_lock
 from doctor_rl.data.dataset import EpisodeDataset
 from doctor_rl.data.loaders import load as load_dataset
 from doctor_rl.methods import preset
-from doctor_rl.run_guard import LOCK_NAME, RunBusy, run_lock
 from doctor_rl.train import Trainer
 
 CLI = [sys.executable, "-m", "doctor_rl.cli"]
@@ -48,7 +48,7 @@ def _weights(run: Path, step: int) -> dict[str, torch.Tensor]:
 def _holder(run: Path) -> subprocess.Popen[str]:
     """A process holding ``run``'s writer lock until it is killed."""
     code = (
-        "import sys, time; from pathlib import Path; from doctor_rl.run_guard import run_lock\n"
+        "import sys, time; from pathlib import Path; from doctor_rl.core.run_guard import run_lock\n"
         f"with run_lock(Path({str(run)!r})):\n    print('held', flush=True); time.sleep(600)"
     )
     child = subprocess.Popen([sys.executable, "-c", code], stdout=subprocess.PIPE, text=True)

@@ -18,14 +18,14 @@ import torch
 
 import doctor_rl
 from doctor_rl.agent import Agent
+from doctor_rl.core.records import RecordError
 from doctor_rl.data.dataset import Episode, EpisodeDataset
 from doctor_rl.data.locomotion import collect
-from doctor_rl.double_check import DoubleCheckConfig
+from doctor_rl.doctor.double_check import DoubleCheckConfig
 from doctor_rl.envs import make_env
 from doctor_rl.evaluate import return_token_record
 from doctor_rl.history import ReturnConditionedHistory
 from doctor_rl.methods import preset
-from doctor_rl.records import RecordError
 from doctor_rl.train import Trainer
 
 TASK = "halfcheetah-medium"

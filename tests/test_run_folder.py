@@ -18,10 +18,10 @@ from typer.testing import CliRunner
 
 from doctor_rl.agent import Agent
 from doctor_rl.cli import app
+from doctor_rl.core.records import RecordError
 from doctor_rl.data.dataset import EpisodeDataset
 from doctor_rl.data.recorded import RECORDED_BUILDS
 from doctor_rl.methods import preset
-from doctor_rl.records import RecordError
 from doctor_rl.train import Trainer
 
 STEP = "checkpoints/step_00000006"

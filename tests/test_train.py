@@ -14,9 +14,9 @@ from safetensors.torch import load_file
 
 from doctor_rl.config import RUNTIME_FIELDS, TrainConfig
 from doctor_rl.data.dataset import EpisodeDataset
-from doctor_rl.doctor import Doctor, joint_loss
+from doctor_rl.doctor.model import inference_view
+from doctor_rl.doctor.network import Doctor, joint_loss
 from doctor_rl.methods import preset
-from doctor_rl.model import inference_view
 from doctor_rl.train import Trainer, batch_to_tensors, learning_rate
 
 
@@ -517,7 +517,7 @@ def test_the_ordering_term_trains_the_return_tokens_effect_not_q(
     same as without it (q is held fixed in that term) while the transformer's changes,
     and a step down the term's gradient lowers it (actions proposed under a raised return
     token get a higher q relative to the data token's). Off, it draws no random numbers."""
-    from doctor_rl.doctor import order_loss
+    from doctor_rl.doctor.network import order_loss
 
     grads = {}
     for weight in (0.0, 1.0):

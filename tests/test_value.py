@@ -4,7 +4,7 @@ import pytest
 import torch
 
 from doctor_rl.data.dataset import EpisodeDataset
-from doctor_rl.value import ValueHead, expectile_loss, td_loss, td_pairs, td_targets
+from doctor_rl.doctor.value import ValueHead, expectile_loss, td_loss, td_pairs, td_targets
 
 
 def test_expectile_loss_weights() -> None:
@@ -172,9 +172,9 @@ def test_td_targets_by_hand_and_one_step_is_eq5_bit_for_bit() -> None:
 def test_a_value_end_that_leaves_q_without_a_target_is_refused(tiny_maze: EpisodeDataset) -> None:
     """Maze2D never terminates: with value_end 'termination' and td_steps past every
     episode no step had a target and q silently learnt nothing (issue 40)."""
+    from doctor_rl.doctor.value import positions_with_target
     from doctor_rl.methods import preset
     from doctor_rl.train import Trainer
-    from doctor_rl.value import positions_with_target
 
     assert positions_with_target([5, 3], [False, True], 4, "termination") == 1 + 3
     assert positions_with_target([5, 3], [False, False], 9, "episode") == 8

@@ -25,10 +25,10 @@ import time
 from typing import Any
 
 from benchmarks.paths import DATASETS
+from doctor_rl.core.files import write_json
+from doctor_rl.core.provenance import code_version, package_versions
 from doctor_rl.data import minari_io
 from doctor_rl.data.behaviour import BEHAVIOUR_RECIPES, behaviour_dir
-from doctor_rl.files import write_json
-from doctor_rl.provenance import code_version, package_versions
 from doctor_rl.tasks import get_task
 
 ORDER = ("medium-replay", "medium", "expert", "medium-expert", "random")

@@ -22,8 +22,8 @@ import time
 from pathlib import Path
 
 from benchmarks.paths import DATASETS
-from doctor_rl.files import write_json
-from doctor_rl.provenance import code_version, package_versions
+from doctor_rl.core.files import write_json
+from doctor_rl.core.provenance import code_version, package_versions
 from doctor_rl.tasks import get_task
 
 OUT = DATASETS / "build_maze2d.json"

@@ -32,6 +32,8 @@ from pathlib import Path
 from typing import Any
 
 from benchmarks.paths import DATASETS, ROOT
+from doctor_rl.core.files import write_json
+from doctor_rl.core.provenance import code_version, host_cpu
 from doctor_rl.data.behaviour import BEHAVIOUR_RECIPES
 from doctor_rl.data.locomotion import SHORT_REPLAY_STEPS
 from doctor_rl.data.recorded import (
@@ -40,8 +42,6 @@ from doctor_rl.data.recorded import (
     installed_versions,
     recorded_build,
 )
-from doctor_rl.files import write_json
-from doctor_rl.provenance import code_version, host_cpu
 
 CLI = (sys.executable, "-m", "doctor_rl.cli")
 

@@ -12,9 +12,9 @@ import argparse
 import time
 
 from benchmarks.paths import DATASETS
+from doctor_rl.core.files import write_json
+from doctor_rl.core.provenance import code_version, package_versions
 from doctor_rl.data.maze2d import reference_returns
-from doctor_rl.files import write_json
-from doctor_rl.provenance import code_version, package_versions
 from doctor_rl.tasks import task_names
 
 OUT = DATASETS / "maze2d_reference_scores.json"

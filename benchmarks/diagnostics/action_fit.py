@@ -26,11 +26,11 @@ import torch
 
 from benchmarks.paths import command_line
 from doctor_rl.agent import load
+from doctor_rl.core.files import write_json
+from doctor_rl.core.provenance import code_version
 from doctor_rl.data.loaders import load as load_dataset
 from doctor_rl.data.sampler import WindowSampler
-from doctor_rl.files import write_json
-from doctor_rl.model import inference_view
-from doctor_rl.provenance import code_version
+from doctor_rl.doctor.model import inference_view
 from doctor_rl.train import batch_to_tensors
 
 

@@ -37,11 +37,11 @@ import numpy as np
 
 from benchmarks.paths import command_line
 from doctor_rl.config import TrainConfig
+from doctor_rl.core.files import write_json
+from doctor_rl.core.provenance import code_version
+from doctor_rl.core.stats import spearman
 from doctor_rl.data.loaders import load as load_dataset
-from doctor_rl.files import write_json
-from doctor_rl.model import STATE, inference_view, token_index
-from doctor_rl.provenance import code_version
-from doctor_rl.stats import spearman
+from doctor_rl.doctor.model import STATE, inference_view, token_index
 from doctor_rl.train import Trainer
 
 PRE_FALL_STEPS = 50

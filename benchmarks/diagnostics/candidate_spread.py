@@ -22,7 +22,7 @@ import numpy as np
 
 import doctor_rl
 from benchmarks.diagnostics.common import floats, play_double_check, write_run_result
-from doctor_rl.double_check import DoubleCheckConfig
+from doctor_rl.doctor.double_check import DoubleCheckConfig
 from doctor_rl.experiments import controls  # noqa: F401  (registers the "shifted" windows)
 
 

@@ -39,12 +39,12 @@ import doctor_rl
 from benchmarks.diagnostics.common import floats
 from benchmarks.diagnostics.value_ranking import set_history
 from benchmarks.paths import command_line
-from doctor_rl.double_check import DoubleCheckConfig
+from doctor_rl.core.files import write_json
+from doctor_rl.core.provenance import code_version
+from doctor_rl.core.stats import spearman
+from doctor_rl.doctor.double_check import DoubleCheckConfig
 from doctor_rl.envs import make_env
 from doctor_rl.experiments import controls  # noqa: F401  (registers the "shifted" windows)
-from doctor_rl.files import write_json
-from doctor_rl.provenance import code_version
-from doctor_rl.stats import spearman
 
 
 def branch(

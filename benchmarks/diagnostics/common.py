@@ -11,11 +11,11 @@ from typing import Any
 import numpy as np
 
 from benchmarks.paths import command_line
-from doctor_rl.double_check import DoubleCheckConfig
+from doctor_rl.core.files import write_json
+from doctor_rl.core.provenance import code_version
+from doctor_rl.doctor.double_check import DoubleCheckConfig
 from doctor_rl.envs import make_env
 from doctor_rl.evaluate import lockstep
-from doctor_rl.files import write_json
-from doctor_rl.provenance import code_version
 
 
 def floats(text: str) -> list[float]:

@@ -17,11 +17,11 @@ import time
 from pathlib import Path
 
 from doctor_rl.agent import load
-from doctor_rl.double_check import DoubleCheckConfig
+from doctor_rl.core.files import write_text_atomic
+from doctor_rl.core.provenance import code_version
+from doctor_rl.doctor.double_check import DoubleCheckConfig
 from doctor_rl.evaluate import evaluate
-from doctor_rl.files import write_text_atomic
 from doctor_rl.methods import preset
-from doctor_rl.provenance import code_version
 from doctor_rl.train import Trainer
 
 

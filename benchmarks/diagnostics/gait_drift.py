@@ -32,7 +32,7 @@ import numpy as np
 import doctor_rl
 from benchmarks.diagnostics.common import write_run_result
 from doctor_rl.data.loaders import load as load_dataset
-from doctor_rl.double_check import DoubleCheckConfig
+from doctor_rl.doctor.double_check import DoubleCheckConfig
 from doctor_rl.envs import make_env
 from doctor_rl.evaluate import lockstep
 

@@ -19,8 +19,8 @@ import json
 import os
 from pathlib import Path
 
+from doctor_rl.core.files import write_text_atomic
 from doctor_rl.experiments.quickstart import DEFAULT_TASK, run_quickstart
-from doctor_rl.files import write_text_atomic
 
 
 def _busy_processes() -> int:

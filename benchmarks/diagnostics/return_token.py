@@ -24,9 +24,9 @@ import numpy as np
 
 import doctor_rl
 from benchmarks.diagnostics.common import write_run_result
-from doctor_rl.double_check import DoubleCheckConfig
+from doctor_rl.core.files import write_text_atomic
+from doctor_rl.doctor.double_check import DoubleCheckConfig
 from doctor_rl.evaluate import evaluate_targets
-from doctor_rl.files import write_text_atomic
 from doctor_rl.history import return_token_bounds
 
 

@@ -36,13 +36,13 @@ import numpy as np
 import torch
 
 from benchmarks.paths import command_line
+from doctor_rl.core.files import write_json, write_text_atomic
+from doctor_rl.core.provenance import code_version
 from doctor_rl.data.dataset import EpisodeDataset
 from doctor_rl.data.loaders import load
-from doctor_rl.doctor import Doctor, value_errors
-from doctor_rl.double_check import DoubleCheckConfig
-from doctor_rl.files import write_json, write_text_atomic
+from doctor_rl.doctor.double_check import DoubleCheckConfig
+from doctor_rl.doctor.network import Doctor, value_errors
 from doctor_rl.methods import preset
-from doctor_rl.provenance import code_version
 from doctor_rl.train import Trainer
 
 HELD_OUT_FRACTION = 0.1

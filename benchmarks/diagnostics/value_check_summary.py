@@ -21,8 +21,8 @@ from pathlib import Path
 from typing import Any
 
 from benchmarks.paths import command_line
-from doctor_rl.files import write_json
-from doctor_rl.provenance import code_version
+from doctor_rl.core.files import write_json
+from doctor_rl.core.provenance import code_version
 
 
 def main() -> None:

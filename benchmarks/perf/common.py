@@ -84,8 +84,8 @@ def publish(out: Path, rows: list[dict[str, Any]], **extra: Any) -> None:
     """Write a benchmark's result file — the command that ran, the machine, the code
     version, its rows and ``extra`` — and, if it is one of docs/results/'s, regenerate
     perf.md."""
-    from doctor_rl.files import write_json
-    from doctor_rl.provenance import code_version
+    from doctor_rl.core.files import write_json
+    from doctor_rl.core.provenance import code_version
 
     payload = {
         "command": command_line(),

@@ -20,8 +20,8 @@ import torch
 from benchmarks.perf.common import RESULTS, MatmulShapes, floor_seconds, publish, timed
 from doctor_rl.config import ModelConfig
 from doctor_rl.data.normalization import Normalization
-from doctor_rl.doctor import Doctor
-from doctor_rl.double_check import BatchedDoctorPolicy, DoubleCheckConfig
+from doctor_rl.doctor.double_check import BatchedDoctorPolicy, DoubleCheckConfig
+from doctor_rl.doctor.network import Doctor
 
 
 def one_step(

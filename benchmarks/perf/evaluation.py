@@ -27,7 +27,7 @@ import torch
 import doctor_rl
 from benchmarks.perf.common import RESULTS, publish
 from benchmarks.perf.train_step import synthetic
-from doctor_rl.double_check import DoubleCheckConfig
+from doctor_rl.doctor.double_check import DoubleCheckConfig
 from doctor_rl.evaluate import evaluate
 from doctor_rl.methods import preset
 from doctor_rl.train import Trainer

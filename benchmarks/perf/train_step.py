@@ -25,8 +25,8 @@ import torch
 
 from benchmarks.perf.common import RESULTS, MatmulShapes, floor_seconds, publish, timed
 from doctor_rl.data.dataset import Episode, EpisodeDataset
+from doctor_rl.doctor.model import sample_training_mask
 from doctor_rl.methods import preset
-from doctor_rl.model import sample_training_mask
 from doctor_rl.tasks import get_task
 from doctor_rl.train import Trainer, batch_to_tensors
 

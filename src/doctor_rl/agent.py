@@ -9,18 +9,18 @@ from typing import Any
 import numpy as np
 from torch import nn
 
-from doctor_rl.checkpoint import latest_checkpoint, load_weights
 from doctor_rl.config import TrainConfig
+from doctor_rl.core.checkpoint import latest_checkpoint, load_weights
+from doctor_rl.core.devices import torch_device
+from doctor_rl.core.records import RecordError
+from doctor_rl.core.run_folder import check_run_task, read_dataset_record
 from doctor_rl.data.normalization import Normalization
-from doctor_rl.devices import torch_device
-from doctor_rl.double_check import (
+from doctor_rl.doctor.double_check import (
     DoctorPolicy,
     DoubleCheckConfig,
 )
 from doctor_rl.history import ReturnConditionedHistory
 from doctor_rl.methods import get_method
-from doctor_rl.records import RecordError
-from doctor_rl.run_folder import check_run_task, read_dataset_record
 from doctor_rl.tasks import Task, get_task
 from doctor_rl.train import build_model
 

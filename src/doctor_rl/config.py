@@ -14,8 +14,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Literal, get_args
 
-from doctor_rl.files import write_json
-from doctor_rl.records import (
+from doctor_rl.core.files import write_json
+from doctor_rl.core.records import (
     COUNT_MAX,
     SEED_MAX,
     RecordError,
@@ -24,9 +24,9 @@ from doctor_rl.records import (
     require_int,
     require_real,
 )
-from doctor_rl.runtime_config import RESUME_MAY_CHANGE as RESUME_MAY_CHANGE
-from doctor_rl.runtime_config import RUNTIME_FIELDS as RUNTIME_FIELDS
-from doctor_rl.runtime_config import RuntimeConfig as RuntimeConfig
+from doctor_rl.core.runtime_config import RESUME_MAY_CHANGE as RESUME_MAY_CHANGE
+from doctor_rl.core.runtime_config import RUNTIME_FIELDS as RUNTIME_FIELDS
+from doctor_rl.core.runtime_config import RuntimeConfig as RuntimeConfig
 from doctor_rl.tasks import Family, get_task
 
 Method = Literal["doctor", "mtm", "dt", "dt_check"]
@@ -43,7 +43,7 @@ RETIRED_FIELDS = {
     "(mask_ratios are keep ratios, mask_mode_weights the modes)",
 }
 
-# Upper bounds of the sizes (doctor_rl.records.require_int): beyond them a model does not
+# Upper bounds of the sizes (doctor_rl.core.records.require_int): beyond them a model does not
 # fit in any machine's memory, and a window of CONTEXT_MAX steps is 400× the paper's.
 WIDTH_MAX = 65_536
 LAYERS_MAX = 1024
@@ -107,8 +107,8 @@ class ModelConfig:
 @dataclass
 class TrainConfig:
     task: str = "maze2d-umaze"  # task name from the registry
-    # doctor; mtm (no TD loss, no double check); dt (baselines/dt.py); dt_check (DT with
-    # Doctor's value head and double check, baselines/dt_check.py; issue 38 item 6a)
+    # doctor; mtm (no TD loss, no double check); dt (dt/model.py); dt_check (DT with
+    # Doctor's value head and double check, dt/check.py; issue 38 item 6a)
     method: Method = "doctor"
     dataset: str | None = None  # dataset spec (task name, Minari id, HDF5 path); None: the task's
     context: int | None = None  # window length K; None: paper D.2 per family (4 / 10 / 12)
@@ -141,10 +141,10 @@ class TrainConfig:
     # draw of N(0, order_noise²) (in units of the data's best return) and the action
     # predicted under the shift must not have a lower q (the value head held fixed) than
     # the one under the data's tokens when the shift is up, nor higher when it is down.
-    # 0 (default): off, and no random numbers are drawn (doctor_rl.doctor.order_loss).
+    # 0 (default): off, and no random numbers are drawn (doctor_rl.doctor.network.order_loss).
     order_weight: float = 0.0
     order_noise: float = 0.5
-    value_design: ValueDesign = "causal"  # see doctor_rl.value (METHOD.md §4)
+    value_design: ValueDesign = "causal"  # see doctor_rl.doctor.value (METHOD.md §4)
     # Where q's target is the reward alone: "episode" = every episode end of the data
     # (the return token stops there too), "termination" = only true terminations.
     # "episode" by default: the return token is the return to the end of the data's
@@ -154,7 +154,7 @@ class TrainConfig:
     # MCAC, Wilcox et al. 2022): anchors q to returns the data shows are reachable.
     value_mc_floor: bool = False
     # n of the n-step TD target (1: Eq. 5 as written): the data's rewards of n steps,
-    # then the EMA target's q at the K-step view n steps later (doctor_rl.value); a chain
+    # then the EMA target's q at the K-step view n steps later (doctor_rl.doctor.value); a chain
     # that meets its episode's end first is the return-to-go (Monte Carlo). 1000 (0.4),
     # chosen by measurement (docs/method.md, "The TD target's length"): one step moves
     # value back one step per target update, which at γ = 1 over 1000-step episodes left

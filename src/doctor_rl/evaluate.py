@@ -17,21 +17,21 @@ from typing import Any, Protocol
 
 import numpy as np
 
+from doctor_rl.core.files import write_json
+from doctor_rl.core.provenance import code_version
 from doctor_rl.data.normalization import Normalization
-from doctor_rl.double_check import (
+from doctor_rl.doctor.double_check import (
     BatchedDoctorPolicy,
     DoubleCheckConfig,
 )
 from doctor_rl.envs import make_env
-from doctor_rl.files import write_json
 from doctor_rl.history import ReturnConditionedHistory
-from doctor_rl.provenance import code_version
 from doctor_rl.tasks import LOCAL_LABEL, Task
 
 
 class EvaluatedAgent(Protocol):
     """What the evaluator needs of an agent: :class:`doctor_rl.agent.Agent`, or a
-    baseline from another library (``doctor_rl.baselines.d3rlpy_adapter``)."""
+    baseline from another library (``doctor_rl.external.d3rlpy_adapter``)."""
 
     checkpoint: Path
     dataset_record: dict[str, Any]

@@ -18,25 +18,25 @@ import numpy as np
 import torch
 from torch import nn
 
-from doctor_rl.checkpoint import (
+from doctor_rl.config import TrainConfig, config_differences
+from doctor_rl.core.checkpoint import (
     latest_checkpoint,
     load_checkpoint,
     prune_checkpoints,
     save_checkpoint,
 )
-from doctor_rl.config import TrainConfig, config_differences
+from doctor_rl.core.devices import torch_device
+from doctor_rl.core.files import truncate_csv, write_json
+from doctor_rl.core.provenance import code_version, package_versions
+from doctor_rl.core.records import RecordError
+from doctor_rl.core.run_folder import dataset_record, read_dataset_record
+from doctor_rl.core.run_guard import StopSignals, TrainingInterrupted, run_lock
 from doctor_rl.data.dataset import EpisodeDataset
 from doctor_rl.data.normalization import Normalization
 from doctor_rl.data.sampler import Batch, WindowSampler
-from doctor_rl.devices import torch_device
-from doctor_rl.doctor import Doctor, value_calibration
-from doctor_rl.files import truncate_csv, write_json
+from doctor_rl.doctor.model import sample_training_mask
+from doctor_rl.doctor.network import Doctor, value_calibration
 from doctor_rl.methods import get_method
-from doctor_rl.model import sample_training_mask
-from doctor_rl.provenance import code_version, package_versions
-from doctor_rl.records import RecordError
-from doctor_rl.run_folder import dataset_record, read_dataset_record
-from doctor_rl.run_guard import StopSignals, TrainingInterrupted, run_lock
 
 METRICS = ("loss", "recon_return", "recon_state", "recon_action", "td", "q_mean")
 

@@ -13,11 +13,11 @@ from safetensors.torch import load_file
 
 pytest.importorskip("stable_baselines3")
 
+from doctor_rl.core.provenance import host_cpu
 from doctor_rl.data.behaviour import BEHAVIOUR_RECIPES, BehaviourRecipe, BehaviourTrainer
 from doctor_rl.data.build import behaviour_trainer, build_dataset
 from doctor_rl.data.loaders import load_minari
 from doctor_rl.data.locomotion import collect
-from doctor_rl.provenance import host_cpu
 
 # 4 chunks of one PPO rollout each (8 envs × 256 steps), 2 evaluation episodes.
 TINY_PPO = dataclasses.replace(

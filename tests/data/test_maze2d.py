@@ -166,7 +166,7 @@ def test_a_killed_write_is_cleaned_at_the_next_one_and_a_replaced_dataset_put_ba
 def test_a_staging_write_in_progress_is_left_alone(
     minari_root: Path, tiny_maze: EpisodeDataset
 ) -> None:
-    from doctor_rl.files import locked
+    from doctor_rl.core.files import locked
 
     staging_root = minari_root.parent / f".{minari_root.name}-doctor-rl-staging"
     busy = staging_root / ("2" * 32)

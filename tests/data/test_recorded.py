@@ -12,6 +12,7 @@ import pytest
 from typer.testing import CliRunner
 
 from doctor_rl.cli import app
+from doctor_rl.core.provenance import host_cpu
 from doctor_rl.data import recorded
 from doctor_rl.data.recorded import (
     DATA_PACKAGES,
@@ -25,7 +26,6 @@ from doctor_rl.data.recorded import (
     packages_for,
     recorded_build,
 )
-from doctor_rl.provenance import host_cpu
 
 ROOT = Path(__file__).resolve().parents[2]
 

@@ -16,7 +16,7 @@ __all__ = ["EVAL_MODES", "EXIT_BAD_INPUT", "_would_create", "app", "check_option
 
 
 def main() -> None:
-    from doctor_rl.provenance import code_version
+    from doctor_rl.core.provenance import code_version
 
     code_version()  # the version of the code this process loads, before it can change
     app()

@@ -12,9 +12,9 @@ from typing import Annotated, Any, TypeVar
 import typer
 
 from doctor_rl.cli.options import check_options, parse_list
+from doctor_rl.core.files import disk_message
+from doctor_rl.core.run_guard import TrainingInterrupted
 from doctor_rl.data.validate import DatasetError
-from doctor_rl.files import disk_message
-from doctor_rl.run_guard import TrainingInterrupted
 
 app = typer.Typer(
     help="Doctor: return-controllable offline RL (Double Check My Desired Return).",

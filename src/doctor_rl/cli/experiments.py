@@ -128,7 +128,7 @@ def experiment_alignment(
 ) -> None:
     """E2 (and E3 with --remove-top, E4 with --num-candidates): achieved vs target return."""
 
-    from doctor_rl.double_check import DoubleCheckConfig
+    from doctor_rl.doctor.double_check import DoubleCheckConfig
     from doctor_rl.experiments.alignment import format_report, run_alignment
     from doctor_rl.experiments.controls import selection_mode
     from doctor_rl.methods import preset

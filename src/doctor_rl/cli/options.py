@@ -14,10 +14,10 @@ import math
 from collections.abc import Callable
 from typing import Any, get_args
 
-from doctor_rl.records import COUNT_MAX, SEED_MAX
+from doctor_rl.core.records import COUNT_MAX, SEED_MAX
 
 # Above these an integer ends in another library's overflow ("Overflow when unpacking
-# long long" for a seed of 2^70) or in a run that cannot finish (doctor_rl.records).
+# long long" for a seed of 2^70) or in a run that cannot finish (doctor_rl.core.records).
 
 _AT_LEAST = {
     "seed": 0,
@@ -120,7 +120,7 @@ def _explore_rules() -> tuple[str, ...]:
 
 
 def _windows() -> tuple[str, ...]:
-    from doctor_rl import selection
+    from doctor_rl.doctor import selection
 
     return tuple(selection._WINDOWS)
 
@@ -242,7 +242,7 @@ def check_options(options: dict[str, Any], command: str = "") -> None:
         if isinstance(value, int | float):
             _check_number(name, option, value)
         elif name == "device" and options.get("executor") != "ray":  # Ray's workers have their own
-            from doctor_rl.devices import torch_device
+            from doctor_rl.core.devices import torch_device
 
             torch_device(value, option)
         elif isinstance(value, str):

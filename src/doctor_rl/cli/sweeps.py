@@ -124,7 +124,7 @@ def setup_d3rlpy(
 ) -> None:
     """Create d3rlpy's own virtual environment (it pins gymnasium 1.0, we need ≥ 1.2)."""
 
-    from doctor_rl.baselines.d3rlpy_adapter import DEFAULT_VENV, setup_venv
+    from doctor_rl.external.d3rlpy_adapter import DEFAULT_VENV, setup_venv
 
     python = setup_venv(Path(path) if path else DEFAULT_VENV)
     typer.echo(f"d3rlpy environment ready: {python}")

@@ -184,7 +184,7 @@ def eval_command(
     """Evaluate a trained run at a target return; print mean ± std and the normalised score."""
 
     from doctor_rl.agent import load
-    from doctor_rl.double_check import DoubleCheckConfig
+    from doctor_rl.doctor.double_check import DoubleCheckConfig
     from doctor_rl.evaluate import evaluate
     from doctor_rl.experiments.controls import selection_mode
 

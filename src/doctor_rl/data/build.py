@@ -8,6 +8,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from doctor_rl.core.provenance import code_version, host_cpu, package_versions
 from doctor_rl.data import minari_io
 from doctor_rl.data.behaviour import BEHAVIOUR_RECIPES, BehaviourTrainer, behaviour_dir
 from doctor_rl.data.dataset import EpisodeDataset
@@ -18,7 +19,6 @@ from doctor_rl.data.portable import (
     current_mode,
     in_portable_process,
 )
-from doctor_rl.provenance import code_version, host_cpu, package_versions
 from doctor_rl.tasks import LOCAL_LABEL, Task, get_task
 
 

@@ -14,10 +14,10 @@ from typing import Any
 
 import numpy as np
 
+from doctor_rl.core.files import atomic_path
 from doctor_rl.data import minari_io
 from doctor_rl.data.dataset import EpisodeDataset
 from doctor_rl.data.validate import DatasetError, DatasetNotFoundError, ExpectedShapes, validated
-from doctor_rl.files import atomic_path
 from doctor_rl.tasks import TASKS, Task, get_task
 
 D4RL_KEYS = ("observations", "actions", "rewards", "terminals", "timeouts")

@@ -20,8 +20,8 @@ from typing import Any
 
 import numpy as np
 
+from doctor_rl.core.files import DiskFull, disk_full, is_disk_full, lock_file, locked
 from doctor_rl.data.dataset import EpisodeDataset
-from doctor_rl.files import DiskFull, disk_full, is_disk_full, lock_file, locked
 
 AUTHOR = "doctor-rl"
 AUTHOR_EMAIL = "doctor-rl@users.noreply.invalid"

@@ -11,7 +11,7 @@ from typing import TYPE_CHECKING, Any, TypeVar
 
 import numpy as np
 
-from doctor_rl.records import (
+from doctor_rl.core.records import (
     COUNT_MAX,
     RecordError,
     from_record,

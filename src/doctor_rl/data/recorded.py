@@ -16,8 +16,8 @@ from __future__ import annotations
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 
+from doctor_rl.core.provenance import host_cpu, versions_of
 from doctor_rl.data.portable import BUILD_MODES, BuildMode
-from doctor_rl.provenance import host_cpu, versions_of
 from doctor_rl.tasks import TASKS
 
 # The packages whose versions change a build's bytes (physics, environments, the

@@ -8,7 +8,7 @@ cross an episode boundary; an episode shorter than the window (or, with
 and ``mask`` is False there.
 Batches are float32 / int64 / bool numpy arrays, ready for ``torch.from_numpy``:
 ``observations, actions, rewards, returns_to_go, terminations, timesteps, mask,
-episode_index``; and for the TD target of an n-step ``lookahead`` (doctor_rl.value): the
+episode_index``; and for the TD target of an n-step ``lookahead`` (doctor_rl.doctor.value): the
 window shifted by n steps (``next_observations, next_actions, next_returns_to_go,
 next_timesteps``, each (B, K, …), valid where ``next_mask``), and per position j the data's
 discounted reward sum over steps j … j + n − 1 of its episode (``ahead_rewards``) and

@@ -32,11 +32,11 @@ from typing import Any
 import numpy as np
 
 from doctor_rl.config import Method
+from doctor_rl.core.files import write_json
+from doctor_rl.core.provenance import code_version
+from doctor_rl.core.records import read_json_object, require_keys
 from doctor_rl.experiments.metrics import alignment_metrics, literature_grid, literature_metrics
-from doctor_rl.files import write_json
 from doctor_rl.methods import get_method, preset
-from doctor_rl.provenance import code_version
-from doctor_rl.records import read_json_object, require_keys
 from doctor_rl.tasks import get_task
 from doctor_rl.train import train_or_reuse
 
@@ -68,7 +68,7 @@ def run_alignment(
 ) -> dict[str, Any]:
     from doctor_rl.agent import load
     from doctor_rl.data.loaders import load as load_dataset
-    from doctor_rl.double_check import DoubleCheckConfig
+    from doctor_rl.doctor.double_check import DoubleCheckConfig
     from doctor_rl.evaluate import evaluate_targets
     from doctor_rl.experiments.controls import selection_mode as mode_for
 

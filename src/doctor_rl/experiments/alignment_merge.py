@@ -16,10 +16,10 @@ from typing import Any
 
 import numpy as np
 
+from doctor_rl.core.files import write_json, write_text_atomic
+from doctor_rl.core.records import read_json_object
 from doctor_rl.experiments.alignment import format_report, literature_group, plot_alignment
 from doctor_rl.experiments.metrics import alignment_metrics
-from doctor_rl.files import write_json, write_text_atomic
-from doctor_rl.records import read_json_object
 
 # Fields every merged run must share: they fix what a record's return means.
 SAME = (

@@ -26,12 +26,12 @@ import numpy as np
 import torch
 
 from doctor_rl.config import TrainConfig
+from doctor_rl.core.files import write_json, write_text_atomic
+from doctor_rl.core.provenance import code_version, package_versions
 from doctor_rl.data.dataset import Episode, EpisodeDataset
-from doctor_rl.double_check import DoubleCheckConfig
+from doctor_rl.doctor.double_check import DoubleCheckConfig
 from doctor_rl.experiments.benchmark import machine
-from doctor_rl.files import write_json, write_text_atomic
 from doctor_rl.methods import METHODS, get_method, preset
-from doctor_rl.provenance import code_version, package_versions
 from doctor_rl.tasks import get_task
 
 

@@ -16,7 +16,7 @@ from __future__ import annotations
 import numpy as np
 import torch
 
-from doctor_rl.selection import (
+from doctor_rl.doctor.selection import (
     Choice,
     register_candidate_windows,
     register_selection_rule,

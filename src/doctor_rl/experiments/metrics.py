@@ -8,7 +8,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike
 
-from doctor_rl.stats import spearman
+from doctor_rl.core.stats import spearman
 
 __all__ = [
     "BAND_FACTORS",

@@ -26,12 +26,12 @@ from typing import Any
 
 import numpy as np
 
-from doctor_rl.checkpoint import latest_checkpoint
-from doctor_rl.files import atomic_path, write_json, write_text_atomic
+from doctor_rl.core.checkpoint import latest_checkpoint
+from doctor_rl.core.files import atomic_path, write_json, write_text_atomic
+from doctor_rl.core.provenance import code_version, package_versions
+from doctor_rl.core.records import read_json_object, require_keys
 from doctor_rl.finetune import Explore, FinetuneConfig, FineTuner, read_csv
 from doctor_rl.methods import preset
-from doctor_rl.provenance import code_version, package_versions
-from doctor_rl.records import read_json_object, require_keys
 from doctor_rl.train import train_or_reuse
 
 EXPLORE_LABELS = {

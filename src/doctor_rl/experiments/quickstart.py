@@ -30,11 +30,11 @@ from typing import Any
 
 import numpy as np
 
-from doctor_rl.checkpoint import latest_checkpoint
-from doctor_rl.double_check import DoubleCheckConfig
-from doctor_rl.files import write_json, write_text_atomic
+from doctor_rl.core.checkpoint import latest_checkpoint
+from doctor_rl.core.files import write_json, write_text_atomic
+from doctor_rl.core.provenance import code_version
+from doctor_rl.doctor.double_check import DoubleCheckConfig
 from doctor_rl.methods import preset
-from doctor_rl.provenance import code_version
 
 
 @dataclass(frozen=True)

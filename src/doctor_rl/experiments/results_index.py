@@ -16,9 +16,9 @@ from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
+from doctor_rl.core.files import write_text_atomic
+from doctor_rl.core.records import RecordError
 from doctor_rl.experiments.results_manifest import variants_table
-from doctor_rl.files import write_text_atomic
-from doctor_rl.records import RecordError
 
 MARKER = "<!-- Below: written by `doctor-rl results`; edit the text above this line. -->"
 INDEX_TITLE = "# Results"

@@ -23,7 +23,7 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Any
 
-from doctor_rl.records import RecordError, read_json_object, require_keys
+from doctor_rl.core.records import RecordError, read_json_object, require_keys
 
 MANIFEST = "manifest.json"
 

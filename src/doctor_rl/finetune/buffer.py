@@ -9,7 +9,7 @@ import torch
 
 from doctor_rl.agent import Agent
 from doctor_rl.data.dataset import Episode, EpisodeDataset
-from doctor_rl.double_check import DoubleCheckConfig
+from doctor_rl.doctor.double_check import DoubleCheckConfig
 from doctor_rl.envs import make_env
 from doctor_rl.evaluate import lockstep
 

@@ -6,9 +6,9 @@ import dataclasses
 from dataclasses import dataclass
 from typing import Any, Literal
 
-from doctor_rl.double_check import CANDIDATES_MAX
-from doctor_rl.records import SEED_MAX, require_int, require_real
-from doctor_rl.runtime_config import THREADS_MAX
+from doctor_rl.core.records import SEED_MAX, require_int, require_real
+from doctor_rl.core.runtime_config import THREADS_MAX
+from doctor_rl.doctor.double_check import CANDIDATES_MAX
 
 Explore = Literal["boltzmann", "max", "single"]
 EXPLORE_RULES: tuple[Explore, ...] = ("boltzmann", "max", "single")

@@ -12,19 +12,19 @@ import numpy as np
 from safetensors.torch import load_file
 
 from doctor_rl.agent import Agent
-from doctor_rl.checkpoint import checkpoint_name, latest_checkpoint, save_checkpoint
+from doctor_rl.core.checkpoint import checkpoint_name, latest_checkpoint, save_checkpoint
+from doctor_rl.core.files import truncate_csv, write_json
+from doctor_rl.core.provenance import code_version, package_versions
+from doctor_rl.core.records import read_json_object, require_keys
+from doctor_rl.core.run_guard import run_lock
 from doctor_rl.data.dataset import EpisodeDataset
-from doctor_rl.doctor import Doctor
-from doctor_rl.double_check import DoubleCheckConfig
+from doctor_rl.doctor.double_check import DoubleCheckConfig
+from doctor_rl.doctor.network import Doctor
 from doctor_rl.evaluate import evaluate
-from doctor_rl.files import truncate_csv, write_json
 from doctor_rl.finetune.buffer import TrajectoryBuffer, episode_seed, rollout
 from doctor_rl.finetune.config import FinetuneConfig
 from doctor_rl.finetune.logs import EPISODE_FIELDS, EVAL_FIELDS, append_row, read_csv
 from doctor_rl.methods import get_method
-from doctor_rl.provenance import code_version, package_versions
-from doctor_rl.records import read_json_object, require_keys
-from doctor_rl.run_guard import run_lock
 from doctor_rl.train import Trainer, learning_rate
 
 

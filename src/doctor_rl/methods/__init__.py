@@ -1,7 +1,7 @@
 """The methods, by name. ``METHODS``: the ones doctor-rl trains, one registered class
 each (``doctor``, ``mtm``, ``dt``), which builds, trains, presets and acts. ``EXTERNAL``:
 the baselines another library trains (d3rlpy's ``iql``, ``cql``, ``td3bc``, ``bc``, in
-their own environment through :mod:`doctor_rl.baselines.d3rlpy_adapter`), which the
+their own environment through :mod:`doctor_rl.external.d3rlpy_adapter`), which the
 benchmark runs beside them under the same protocol. ``ALL_METHODS``: both, in the
 order tables show them."""
 
@@ -9,11 +9,11 @@ from __future__ import annotations
 
 from typing import Any
 
-from doctor_rl.baselines.d3rlpy_adapter import D3RLPY_METHODS
 from doctor_rl.config import PRESETS, TrainConfig, apply_overrides
+from doctor_rl.doctor.method import DoctorMethod, MTMMethod
+from doctor_rl.dt.method import DTCheckMethod, DTMethod
+from doctor_rl.external.d3rlpy_adapter import D3RLPY_METHODS
 from doctor_rl.methods.base import Method
-from doctor_rl.methods.dt import DTCheckMethod, DTMethod
-from doctor_rl.methods.masked import DoctorMethod, MTMMethod
 
 METHODS: dict[str, Method] = {
     m.name: m for m in (DoctorMethod(), MTMMethod(), DTMethod(), DTCheckMethod())

@@ -15,8 +15,8 @@ from torch import Tensor, nn
 
 from doctor_rl.config import TrainConfig, shared_preset
 from doctor_rl.data.normalization import Normalization
+from doctor_rl.doctor.value import check_value_targets
 from doctor_rl.history import ReturnConditionedHistory
-from doctor_rl.value import check_value_targets
 
 Optimizers = dict[str, torch.optim.Optimizer]
 

@@ -151,7 +151,7 @@ def model_tensors(model: Any) -> tuple[dict[str, Any], dict[str, Any]]:
     """Every tensor a resume needs (policy, optimizers, SAC's entropy coefficient)."""
     import torch
 
-    from doctor_rl.optimizer_state import optimizer_tensors
+    from doctor_rl.core.optimizer_state import optimizer_tensors
 
     tensors: dict[str, torch.Tensor] = {
         f"weights.{k}": v.detach().cpu().clone().contiguous()
@@ -184,7 +184,7 @@ def _optimizers(model: Any) -> dict[str, Any]:
 def restore_model(model: Any, tensors: Mapping[str, Any], meta: Mapping[str, Any]) -> None:
     import torch
 
-    from doctor_rl.optimizer_state import restore_optimizer
+    from doctor_rl.core.optimizer_state import restore_optimizer
 
     policy = {k[len("weights.") :]: v for k, v in tensors.items() if k.startswith("weights.")}
     model.policy.load_state_dict(policy)

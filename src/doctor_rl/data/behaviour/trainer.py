@@ -12,6 +12,7 @@ from typing import Any
 
 import numpy as np
 
+from doctor_rl.core.files import write_json, write_text_atomic
 from doctor_rl.data.behaviour.policy import BehaviourPolicy, evaluate_policy_returns
 from doctor_rl.data.behaviour.recipe import BehaviourRecipe, behaviour_dir
 from doctor_rl.data.behaviour.sb3 import (
@@ -31,7 +32,6 @@ from doctor_rl.data.behaviour.sb3 import (
     set_running_mean_std,
 )
 from doctor_rl.data.dataset import Episode
-from doctor_rl.files import write_json, write_text_atomic
 
 # ---------------------------------------------------------------------------- training
 EVAL_SEED = 10_000  # evaluation episodes never share seeds with training or data

@@ -11,19 +11,19 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any, Literal
 
 from doctor_rl.config import TrainConfig, config_differences
-from doctor_rl.files import (
+from doctor_rl.core.files import (
     held_elsewhere,
     locked,
     write_json,
 )
+from doctor_rl.core.provenance import code_version, package_versions
+from doctor_rl.core.records import read_json_object, require_keys
+from doctor_rl.core.run_folder import read_dataset_record
 from doctor_rl.methods import ALL_METHODS, is_external
-from doctor_rl.provenance import code_version, package_versions
-from doctor_rl.records import read_json_object, require_keys
-from doctor_rl.run_folder import read_dataset_record
 from doctor_rl.tasks import get_task
 
 if TYPE_CHECKING:
-    from doctor_rl.double_check import DoubleCheckConfig
+    from doctor_rl.doctor.double_check import DoubleCheckConfig
 
 
 BENCHMARK_METHODS = ALL_METHODS  # ours, then d3rlpy's (doctor_rl.methods)
@@ -73,7 +73,7 @@ def _checkpoint_folders(run_dir: Path) -> list[Path]:
 
 
 def _train_ours(cell: Cell, run_dir: Path, progress: bool) -> tuple[Any, int | None, list[Path]]:
-    from doctor_rl.checkpoint import latest_checkpoint
+    from doctor_rl.core.checkpoint import latest_checkpoint
     from doctor_rl.train import train_or_reuse
 
     config = cell_config(cell)
@@ -85,13 +85,13 @@ def _train_ours(cell: Cell, run_dir: Path, progress: bool) -> tuple[Any, int | N
 
 def _train_d3rlpy(cell: Cell, run_dir: Path) -> tuple[Any, None, list[Path]]:
     """d3rlpy baselines get the preset's step count and checkpoint interval."""
-    from doctor_rl.baselines.d3rlpy_adapter import (
+    from doctor_rl.data.loaders import load as load_dataset
+    from doctor_rl.external.d3rlpy_adapter import (
         BaselineConfig,
         checkpoints,
         final_checkpoint,
         train_d3rlpy,
     )
-    from doctor_rl.data.loaders import load as load_dataset
     from doctor_rl.methods import preset
 
     ours = preset(cell.preset, task=cell.task, seed=cell.seed, **_cadence(cell), **cell.overrides)
@@ -113,7 +113,7 @@ def _train_d3rlpy(cell: Cell, run_dir: Path) -> tuple[Any, None, list[Path]]:
 
 def _double_check(cell: Cell) -> DoubleCheckConfig | None:
     """The double check the cell's method acts through (Doctor, MTM); None: DT, d3rlpy."""
-    from doctor_rl.double_check import DoubleCheckConfig
+    from doctor_rl.doctor.double_check import DoubleCheckConfig
     from doctor_rl.methods import METHODS
 
     if cell.method not in METHODS or not METHODS[cell.method].double_check:
@@ -260,8 +260,8 @@ def claim_and_run(cell: Cell, out: Path, progress: bool, wait: bool) -> dict[str
 
 def _train_and_evaluate(cell: Cell, out: Path, progress: bool) -> dict[str, Any]:
     from doctor_rl.agent import load
-    from doctor_rl.baselines.d3rlpy_adapter import D3rlpyAgent
     from doctor_rl.evaluate import EvaluatedAgent, evaluate
+    from doctor_rl.external.d3rlpy_adapter import D3rlpyAgent
 
     check = _double_check(cell)
     path = out / "cells" / f"{cell.name}.json"

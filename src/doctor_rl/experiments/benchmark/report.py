@@ -9,14 +9,14 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from doctor_rl.data.validate import DatasetError
-from doctor_rl.experiments.benchmark.cells import BENCHMARK_METHODS, read_cell, summary_wall
-from doctor_rl.files import (
+from doctor_rl.core.files import (
     atomic_path,
     write_json,
     write_text_atomic,
 )
-from doctor_rl.records import read_json_object, require_keys
+from doctor_rl.core.records import read_json_object, require_keys
+from doctor_rl.data.validate import DatasetError
+from doctor_rl.experiments.benchmark.cells import BENCHMARK_METHODS, read_cell, summary_wall
 from doctor_rl.tasks import LOCAL_LABEL, TASKS
 
 if TYPE_CHECKING:

@@ -10,6 +10,9 @@ from contextlib import contextmanager, nullcontext
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
+from doctor_rl.core.files import (
+    update_json,
+)
 from doctor_rl.data.validate import DatasetError
 from doctor_rl.experiments.benchmark.cells import (
     Cell,
@@ -21,9 +24,6 @@ from doctor_rl.experiments.benchmark.cells import (
     run_cell,
 )
 from doctor_rl.experiments.benchmark.report import hashes_by_task, report, where_trained
-from doctor_rl.files import (
-    update_json,
-)
 
 if TYPE_CHECKING:
     pass

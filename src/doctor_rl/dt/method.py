@@ -1,4 +1,4 @@
-"""Decision Transformer (Chen et al. 2021) as a method: :mod:`doctor_rl.baselines.dt`."""
+"""Decision Transformer (Chen et al. 2021) as a method: :mod:`doctor_rl.dt.model`."""
 
 from __future__ import annotations
 
@@ -7,12 +7,12 @@ from typing import Any, ClassVar
 import numpy as np
 from torch import Tensor, nn
 
-from doctor_rl.baselines.dt import BatchedDTPolicy, DecisionTransformer, dt_loss
-from doctor_rl.baselines.dt_check import CheckedDT, dt_check_loss
 from doctor_rl.config import ModelConfig, RuntimeConfig, TrainConfig
 from doctor_rl.data.normalization import Normalization
+from doctor_rl.doctor.method import DoctorMethod
+from doctor_rl.dt.check import CheckedDT, dt_check_loss
+from doctor_rl.dt.model import BatchedDTPolicy, DecisionTransformer, dt_loss
 from doctor_rl.methods.base import Method, Optimizers, adamw, with_value_head
-from doctor_rl.methods.masked import DoctorMethod
 
 
 class DTMethod(Method):
@@ -71,7 +71,7 @@ class DTMethod(Method):
 
 
 class DTCheckMethod(DTMethod):
-    """DT with Doctor's double check (issue 38 item 6(a); :mod:`doctor_rl.baselines.dt_check`):
+    """DT with Doctor's double check (issue 38 item 6(a); :mod:`doctor_rl.dt.check`):
     DT's presets and action loss, plus a return-blind value pass and Doctor's value head
     trained jointly by Eq. 5, and Doctor's double-check policy at evaluation."""
 

@@ -28,9 +28,9 @@ from safetensors.torch import load_file, save_file
 from torch import nn
 from torch.optim import Optimizer
 
-from doctor_rl.files import DiskFull, disk_full, is_disk_full, write_json, write_text_atomic
-from doctor_rl.optimizer_state import optimizer_tensors, restore_optimizer
-from doctor_rl.records import RecordError, read_json_object
+from doctor_rl.core.files import DiskFull, disk_full, is_disk_full, write_json, write_text_atomic
+from doctor_rl.core.optimizer_state import optimizer_tensors, restore_optimizer
+from doctor_rl.core.records import RecordError, read_json_object
 
 LATEST = "LATEST"
 _STEP_FOLDER = re.compile(r"step_\d{8}")

@@ -14,9 +14,9 @@ import re
 from pathlib import Path
 from typing import Any
 
+from doctor_rl.core.records import RecordError, read_json_object
 from doctor_rl.data.dataset import EpisodeDataset
 from doctor_rl.data.recorded import RECORDED_BUILDS
-from doctor_rl.records import RecordError, read_json_object
 
 _SHA256 = re.compile(r"[0-9a-f]{64}")
 

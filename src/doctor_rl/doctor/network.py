@@ -15,8 +15,8 @@ from torch import Tensor, nn
 
 from doctor_rl.config import ModelConfig, TrainConfig, ValueDesign
 from doctor_rl.data.normalization import Normalization
-from doctor_rl.model import MaskedTrajectoryModel, fed_return_tokens, inference_view
-from doctor_rl.value import ValueHead, td_loss, td_pairs
+from doctor_rl.doctor.model import MaskedTrajectoryModel, fed_return_tokens, inference_view
+from doctor_rl.doctor.value import ValueHead, td_loss, td_pairs
 
 
 class Doctor(nn.Module):
@@ -221,7 +221,7 @@ def window_td(
     expectile: float,
     here: Tensor | None = None,
 ) -> dict[str, Tensor]:
-    """Eq. 5 on a batch of windows (:func:`doctor_rl.value.td_loss`), for any model with
+    """Eq. 5 on a batch of windows (:func:`doctor_rl.doctor.value.td_loss`), for any model with
     Doctor's value head: ``latents`` the online model's value latents of the window,
     ``next_target_latents`` the EMA target's of the window shifted by ``td_steps``,
     ``here`` the target's of the window itself (``iql`` only)."""
@@ -294,7 +294,7 @@ def value_errors(
     """How q (return units) compares with the realised returns of the same steps:
     Spearman's ρ, the mean of q − R, and the mean |q − R| divided by the dataset's
     return range."""
-    from doctor_rl.stats import spearman
+    from doctor_rl.core.stats import spearman
 
     span = max(norm.dataset_return_max - norm.dataset_return_min, 1e-9)
     return {

@@ -12,8 +12,8 @@ from torch import Tensor, nn
 
 from doctor_rl.config import TrainConfig
 from doctor_rl.data.normalization import Normalization
-from doctor_rl.doctor import Doctor, ema_update, joint_loss
-from doctor_rl.double_check import BatchedDoctorPolicy, DoubleCheckConfig
+from doctor_rl.doctor.double_check import BatchedDoctorPolicy, DoubleCheckConfig
+from doctor_rl.doctor.network import Doctor, ema_update, joint_loss
 from doctor_rl.methods.base import Method, Optimizers, with_value_head
 
 

@@ -33,14 +33,20 @@ from typing import IO, Any
 
 import numpy as np
 
-from doctor_rl.checkpoint import checkpoint_name
+from doctor_rl.core.checkpoint import checkpoint_name
+from doctor_rl.core.files import write_json
+from doctor_rl.core.provenance import code_version, package_versions
+from doctor_rl.core.records import (
+    SEED_MAX,
+    from_record,
+    read_json_object,
+    require_int,
+    require_real,
+)
+from doctor_rl.core.run_folder import check_run_task, dataset_record, read_dataset_record
+from doctor_rl.core.runtime_config import THREADS_MAX
 from doctor_rl.data.dataset import EpisodeDataset
 from doctor_rl.data.normalization import Normalization
-from doctor_rl.files import write_json
-from doctor_rl.provenance import code_version, package_versions
-from doctor_rl.records import SEED_MAX, from_record, read_json_object, require_int, require_real
-from doctor_rl.run_folder import check_run_task, dataset_record, read_dataset_record
-from doctor_rl.runtime_config import THREADS_MAX
 from doctor_rl.tasks import Task, get_task
 
 D3RLPY_METHODS = ("iql", "cql", "td3bc", "bc")

@@ -3,7 +3,7 @@
 d3rlpy 2.8 pins gymnasium 1.0 (and needs the old ``gym``); doctor-rl's stack needs
 gymnasium ≥ 1.2, so the two cannot share one environment. This file imports only
 numpy, torch, safetensors and d3rlpy (never doctor_rl) and is run as a script by
-``doctor_rl.baselines.d3rlpy_adapter``:
+``doctor_rl.external.d3rlpy_adapter``:
 
 - ``python d3rlpy_worker.py train JOB.json``: trains the algorithm named in the job on
   ``data.npz`` (observations already normalised by the caller, ``allow_pickle`` off)

@@ -9,7 +9,7 @@ probability ``∝ exp(β q_i)`` (``boltzmann``, Eq. 9: online exploration, q on 
 normalised value scale), then update the target ``R_{t+1} = (R_t − r_t) / γ``.
 
 The selection rule and the candidate windows are looked up by name in two small
-registries (:mod:`doctor_rl.selection`). The
+registries (:mod:`doctor_rl.doctor.selection`). The
 core registers what the paper and the released code use; the experiments' controls
 (a uniform draw, "ask for R + c", windows whose past return tokens move with the
 candidate) live in :mod:`doctor_rl.experiments.controls`.
@@ -30,10 +30,9 @@ import numpy as np
 import torch
 
 from doctor_rl.data.normalization import Normalization
-from doctor_rl.doctor import Doctor
-from doctor_rl.history import ReturnConditionedHistory
-from doctor_rl.model import inference_view
-from doctor_rl.selection import (
+from doctor_rl.doctor.model import inference_view
+from doctor_rl.doctor.network import Doctor
+from doctor_rl.doctor.selection import (
     Choice,
     boltzmann_choice,
     candidate_windows,
@@ -41,6 +40,7 @@ from doctor_rl.selection import (
     register_selection_rule,
     selection_rule,
 )
+from doctor_rl.history import ReturnConditionedHistory
 
 __all__ = [
     "BatchedDoctorPolicy",

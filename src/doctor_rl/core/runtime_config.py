@@ -6,7 +6,7 @@ from __future__ import annotations
 import dataclasses
 from dataclasses import dataclass
 
-from doctor_rl.records import COUNT_MAX
+from doctor_rl.core.records import COUNT_MAX
 
 THREADS_MAX = 1024  # as --threads (doctor_rl.cli.options)
 

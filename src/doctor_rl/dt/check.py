@@ -2,13 +2,13 @@
 
 The double check is method-agnostic: it needs a model that proposes an action for each
 candidate return and a value head that says which one will get there. Here the proposer
-is :class:`~doctor_rl.baselines.dt.DecisionTransformer`, whose action follows its return
+is :class:`~doctor_rl.dt.model.DecisionTransformer`, whose action follows its return
 token beyond the data's support (E2), and the value is Doctor's ``causal`` design on
 DT's own blocks: a second, return-blind pass (every return token replaced by one learned
 embedding; the attention is causal anyway) whose state-token latents feed ``Q(z_t, a_t)``,
 trained jointly with DT's action loss by Eq. 5 with Doctor's target
-(:func:`doctor_rl.doctor.window_td`: n-step, EMA target, the TD unit and weight).
-:class:`CheckedDT` is a :class:`~doctor_rl.doctor.Doctor`, so the double-check policy,
+(:func:`doctor_rl.doctor.network.window_td`: n-step, EMA target, the TD unit and weight).
+:class:`CheckedDT` is a :class:`~doctor_rl.doctor.network.Doctor`, so the double-check policy,
 the value check and the checkpoints serve it unchanged.
 """
 
@@ -17,10 +17,10 @@ from __future__ import annotations
 import torch
 from torch import Tensor, nn
 
-from doctor_rl.baselines.dt import DecisionTransformer, dt_loss
 from doctor_rl.config import ModelConfig, TrainConfig
-from doctor_rl.doctor import Doctor, shifted_window, window_td
-from doctor_rl.value import ValueHead
+from doctor_rl.doctor.network import Doctor, shifted_window, window_td
+from doctor_rl.doctor.value import ValueHead
+from doctor_rl.dt.model import DecisionTransformer, dt_loss
 
 
 class ValuePassDT(DecisionTransformer):
@@ -71,7 +71,7 @@ def dt_check_loss(
     expectile: float,
     td_unit: float,
 ) -> dict[str, Tensor]:
-    """DT's action MSE (:func:`~doctor_rl.baselines.dt.dt_loss`) plus ``td_weight`` ×
+    """DT's action MSE (:func:`~doctor_rl.dt.model.dt_loss`) plus ``td_weight`` ×
     Eq. 5 / ``td_unit`` on the value pass."""
     states, actions, timesteps = batch["states"], batch["actions"], batch["timesteps"]
     losses = dt_loss(model.transformer, batch)

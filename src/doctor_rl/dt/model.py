@@ -15,14 +15,14 @@ from torch import Tensor, nn
 
 from doctor_rl.config import ModelConfig
 from doctor_rl.data.normalization import Normalization
-from doctor_rl.history import ReturnConditionedHistory
-from doctor_rl.model import (
+from doctor_rl.doctor.model import (
     NUM_MODALITIES,
     STATE,
     fed_return_tokens,
     run_blocks,
     transformer_blocks,
 )
+from doctor_rl.history import ReturnConditionedHistory
 
 
 class DecisionTransformer(nn.Module):
