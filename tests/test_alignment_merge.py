@@ -162,3 +162,29 @@ def test_the_literature_grid_and_radt_error_survive_a_merge(tmp_path: Path) -> N
     (merged,) = json.loads((out / "alignment.json").read_text())["groups"]
     for key, value in group["literature"].items():
         assert merged["literature"][key] == pytest.approx(value), key
+
+
+def test_the_plots_follow_the_groups_not_a_method_name(tmp_path: Path) -> None:
+    """The N plot (E4) is drawn for whichever method was evaluated at several N, and the
+    main plot labels a method with its N when it had candidates (issue 41 item 1)."""
+    from doctor_rl.experiments.alignment import plot_alignment
+
+    def group(method: str, n: int) -> dict[str, Any]:
+        return {
+            "method": method,
+            "num_candidates": n,
+            "remove_top": 0.0,
+            "targets": [1.0, 2.0],
+            "achieved_mean": [1.0, 1.5],
+            "achieved_std": [0.1, 0.1],
+            "data_max": 2.0,
+        }
+
+    summary = {"remove_top": [0.0], "task": "maze2d-umaze", "discount": 1.0, "seeds": [0]}
+    summary |= {"base_dataset_hash": "0" * 64, "code_version": "test"}
+    plot_alignment({**summary, "groups": [group("dt_check", 2), group("dt_check", 8)]}, tmp_path)
+    assert (tmp_path / "alignment.png").is_file() and (tmp_path / "alignment_N.png").is_file()
+    other = tmp_path / "one_n"
+    other.mkdir()
+    plot_alignment({**summary, "groups": [group("doctor", 8), group("dt", 1)]}, other)
+    assert (other / "alignment.png").is_file() and not (other / "alignment_N.png").exists()

@@ -94,6 +94,45 @@ def test_the_registry_names_the_d3rlpy_family_beside_ours() -> None:
         is_external("ppo")
 
 
+def test_each_d3rlpy_method_is_one_registry_entry_the_worker_builds() -> None:
+    """Issue 41 item 1: d3rlpy's methods are registry entries of one external kind; the
+    worker (run in d3rlpy's own environment) builds a config for each and no other."""
+    import importlib.util
+
+    from doctor_rl.external.d3rlpy_adapter import D3RLPY, WORKER
+
+    spec = importlib.util.spec_from_file_location("d3rlpy_worker", WORKER)
+    assert spec is not None and spec.loader is not None
+    worker = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(worker)
+    assert list(worker.ALGORITHMS) == list(D3RLPY)
+    assert [m.name for m in D3RLPY.values() if m.locomotion_reward_scaling] == ["iql"]
+
+
+METHOD_NAMES = "doctor|mtm|dt|dt_check|iql|cql|td3bc|bc"
+
+
+def test_no_code_outside_the_registry_compares_method_names() -> None:
+    """Issue 41's bar: a method's behaviour is asked of the registry, never read off its
+    name. A line that mentions a method and compares it with a method's name fails
+    here, outside the registry (``doctor_rl/methods/``) and the CLI's defaults."""
+    import re
+
+    root = Path(__file__).resolve().parents[1] / "src" / "doctor_rl"
+    compare = re.compile(
+        rf"method\w*\W*(==|!=|\bin\b|\bnot in\b)\s*\(?[\"']({METHOD_NAMES})[\"']"
+        rf"|[\"']({METHOD_NAMES})[\"']\s*(==|!=)\s*\w*method"
+    )
+    found = [
+        f"{path.relative_to(root)}:{number}: {line.strip()}"
+        for path in sorted(root.rglob("*.py"))
+        if "methods" not in path.relative_to(root).parts and path.parent.name != "cli"
+        for number, line in enumerate(path.read_text().splitlines(), start=1)
+        if compare.search(line)
+    ]
+    assert not found, "\n".join(found)
+
+
 @pytest.mark.parametrize("name", list(METHODS))
 def test_acting_sees_what_training_showed(
     name: str, tiny_maze: EpisodeDataset, tmp_path: Path

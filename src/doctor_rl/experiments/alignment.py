@@ -325,17 +325,20 @@ def plot_alignment(summary: dict[str, Any], out: Path) -> None:
     fig, axes = plt.subplots(1, len(fractions), figsize=(5 * len(fractions), 4.5), squeeze=False)
     for ax, fraction in zip(axes[0], fractions, strict=True):
         groups = [g for g in summary["groups"] if g["remove_top"] == fraction]
-        n_max = max(g["num_candidates"] for g in groups)
+        n_max = {
+            g["method"]: max(h["num_candidates"] for h in groups if h["method"] == g["method"])
+            for g in groups
+        }
         top = 0.0
         for g in groups:
-            if g["method"] == "doctor" and g["num_candidates"] != n_max:
+            if g["num_candidates"] != n_max[g["method"]]:  # the other N: the plot below
                 continue
             t, m, s = (
                 np.array(g["targets"]),
                 np.array(g["achieved_mean"]),
                 np.array(g["achieved_std"]),
             )
-            label = g["method"] + (f" (N={g['num_candidates']})" if g["method"] == "doctor" else "")
+            label = g["method"] + (f" (N={g['num_candidates']})" if g["num_candidates"] > 1 else "")
             ax.plot(t, m, "o-", label=label)
             ax.fill_between(t, m - s, m + s, alpha=0.2)
             top = max(top, t.max(), (m + s).max())
@@ -356,8 +359,13 @@ def plot_alignment(summary: dict[str, Any], out: Path) -> None:
     fig.tight_layout()
     fig.savefig(out / "alignment.png", dpi=110)
     plt.close(fig)
-    doctor = [g for g in summary["groups"] if g["method"] == "doctor"]
-    if len({g["num_candidates"] for g in doctor}) > 1:
+    all_groups = summary["groups"]
+    methods = list(dict.fromkeys(g["method"] for g in all_groups))
+    several = [
+        m for m in methods if len({g["num_candidates"] for g in all_groups if g["method"] == m}) > 1
+    ]
+    if several:  # E4: the method evaluated at several N
+        doctor = [g for g in all_groups if g["method"] == several[0]]
         fig, ax = plt.subplots(figsize=(5.5, 4.5))
         for g in doctor:
             ax.plot(g["targets"], g["achieved_mean"], "o-", label=f"N={g['num_candidates']}")
@@ -365,7 +373,7 @@ def plot_alignment(summary: dict[str, Any], out: Path) -> None:
         ax.plot([0, top], [0, top], "k--", lw=1, label="ideal")
         ax.set_xlabel("target return")
         ax.set_ylabel("achieved return")
-        ax.set_title(f"Doctor, effect of N ({summary['task']})", fontsize=10)
+        ax.set_title(f"{several[0]}, effect of N ({summary['task']})", fontsize=10)
         ax.legend(fontsize=8)
         fig.tight_layout()
         fig.savefig(out / "alignment_N.png", dpi=110)

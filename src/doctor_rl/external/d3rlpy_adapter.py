@@ -49,7 +49,28 @@ from doctor_rl.data.dataset import EpisodeDataset
 from doctor_rl.data.normalization import Normalization
 from doctor_rl.tasks import Task, get_task
 
-D3RLPY_METHODS = ("iql", "cql", "td3bc", "bc")
+
+@dataclass(frozen=True)
+class ExternalMethod:
+    """One of d3rlpy's algorithms, as the registry knows it: its name (the worker's
+    ``ALGORITHMS`` builds its d3rlpy config) and whether it scales rewards by 1000 /
+    (max − min episode return) on locomotion, as IQL's paper does."""
+
+    name: str
+    library: str = "d3rlpy"
+    locomotion_reward_scaling: bool = False
+
+
+D3RLPY: dict[str, ExternalMethod] = {
+    m.name: m
+    for m in (
+        ExternalMethod("iql", locomotion_reward_scaling=True),
+        ExternalMethod("cql"),
+        ExternalMethod("td3bc"),
+        ExternalMethod("bc"),
+    )
+}
+D3RLPY_METHODS = tuple(D3RLPY)
 D3RLPY_VERSION = "2.8.1"
 WORKER = Path(__file__).with_name("d3rlpy_worker.py")
 DEFAULT_VENV = Path("~/.cache/doctor-rl/d3rlpy-venv").expanduser()
@@ -112,7 +133,8 @@ class BaselineConfig:
 
 def reward_scale(config: BaselineConfig, dataset: EpisodeDataset) -> float:
     """IQL's locomotion reward scaling, 1000 / (max − min episode return); 1 otherwise."""
-    if config.method != "iql" or get_task(config.task).family != "locomotion":
+    method = D3RLPY[config.method]
+    if not method.locomotion_reward_scaling or get_task(config.task).family != "locomotion":
         return 1.0
     returns = dataset.episode_returns()
     return float(1000.0 / max(returns.max() - returns.min(), 1e-6))

@@ -30,29 +30,41 @@ from typing import Any
 import numpy as np
 
 
+def _iql(d3rlpy: Any, batch: int, scaler: Any) -> Any:
+    """IQL paper's locomotion settings, as d3rlpy's reproduction uses them."""
+    return d3rlpy.algos.IQLConfig(
+        batch_size=batch,
+        actor_learning_rate=3e-4,
+        critic_learning_rate=3e-4,
+        expectile=0.7,
+        weight_temp=3.0,
+        max_weight=100.0,
+        reward_scaler=scaler,
+    )
+
+
+# Each registered d3rlpy method (doctor_rl.external.d3rlpy_adapter.D3RLPY) by name: its
+# d3rlpy config from (d3rlpy, batch size, reward scaler).
+ALGORITHMS: dict[str, Any] = {
+    "iql": _iql,
+    "cql": lambda d3rlpy, batch, scaler: d3rlpy.algos.CQLConfig(
+        batch_size=batch, reward_scaler=scaler
+    ),
+    "td3bc": lambda d3rlpy, batch, scaler: d3rlpy.algos.TD3PlusBCConfig(
+        batch_size=batch, reward_scaler=scaler
+    ),
+    "bc": lambda d3rlpy, batch, scaler: d3rlpy.algos.BCConfig(batch_size=batch),
+}
+
+
 def make_algorithm(job: dict[str, Any]) -> Any:
     import d3rlpy
 
     name, batch = job["algorithm"], int(job["batch_size"])
     scaler = d3rlpy.preprocessing.MultiplyRewardScaler(float(job.get("reward_scale", 1.0)))
-    if name == "iql":  # IQL paper's locomotion settings, as d3rlpy's reproduction uses them
-        config: Any = d3rlpy.algos.IQLConfig(
-            batch_size=batch,
-            actor_learning_rate=3e-4,
-            critic_learning_rate=3e-4,
-            expectile=0.7,
-            weight_temp=3.0,
-            max_weight=100.0,
-            reward_scaler=scaler,
-        )
-    elif name == "cql":
-        config = d3rlpy.algos.CQLConfig(batch_size=batch, reward_scaler=scaler)
-    elif name == "td3bc":
-        config = d3rlpy.algos.TD3PlusBCConfig(batch_size=batch, reward_scaler=scaler)
-    elif name == "bc":
-        config = d3rlpy.algos.BCConfig(batch_size=batch)
-    else:
-        raise SystemExit(f"unknown algorithm {name!r} (iql, cql, td3bc, bc)")
+    if name not in ALGORITHMS:
+        raise SystemExit(f"unknown algorithm {name!r} ({', '.join(ALGORITHMS)})")
+    config = ALGORITHMS[name](d3rlpy, batch, scaler)
     return config.create(device=job.get("device", "cpu"))
 
 

@@ -12,13 +12,13 @@ from typing import Any
 from doctor_rl.config import PRESETS, TrainConfig, apply_overrides
 from doctor_rl.doctor.method import DoctorMethod, MTMMethod
 from doctor_rl.dt.method import DTCheckMethod, DTMethod
-from doctor_rl.external.d3rlpy_adapter import D3RLPY_METHODS
+from doctor_rl.external.d3rlpy_adapter import D3RLPY
 from doctor_rl.methods.base import Method
 
 METHODS: dict[str, Method] = {
     m.name: m for m in (DoctorMethod(), MTMMethod(), DTMethod(), DTCheckMethod())
 }
-EXTERNAL: dict[str, str] = {name: "d3rlpy" for name in D3RLPY_METHODS}  # name → library
+EXTERNAL: dict[str, str] = {name: m.library for name, m in D3RLPY.items()}  # name → library
 ALL_METHODS: tuple[str, ...] = (*METHODS, *EXTERNAL)
 
 
