@@ -1,0 +1,148 @@
+"""E2 at 0.4: the table and issue 38's bar, from the seeds' alignment summaries.
+
+Reads each variant's per-seed summaries (``cells/sN/VARIANT_alignment.json``, what
+``save_cells.sh`` commits), and writes ``bar.json`` and ``bar.md`` beside them: per
+variant and method, the mean and the seeds' std of our error inside / beyond the
+support, RADT's error (7 percentile targets) and the band error (1.0–3.0 × the data's
+best), the best return; then the bar's three checks (issue 38):
+
+1. the double check's choice beats its random-choice control beyond the support by more
+   than the seeds' std (the larger of the two);
+2. Doctor's error beyond the support is below MTM's;
+3. inside it, Doctor's is no worse than MTM's.
+
+    python -m benchmarks.e2.bar_v04 [docs/results/e2_alignment/v04]
+"""
+
+from __future__ import annotations
+
+import json
+import statistics
+import sys
+from pathlib import Path
+from typing import Any
+
+from doctor_rl.core.files import write_json, write_text_atomic
+from doctor_rl.core.provenance import code_version
+
+VARIANTS = {  # folder name in cells/sN/ → what the row is
+    "align": "alignment (the paper's rule)",
+    "random": "random choice among the same candidates",
+    "max": "max mode (argmax q, the released code)",
+    "order": "ordering term (item 6b)",
+    "dtcheck": "DT with the double check (item 6a)",
+    "dtcheck_random": "its random-choice control",
+}
+METRICS = ("error_inside", "error_beyond", "radt_error", "band_error", "best")
+
+
+def _seed_rows(cells: Path) -> dict[tuple[str, str], dict[int, dict[str, float]]]:
+    rows: dict[tuple[str, str], dict[int, dict[str, float]]] = {}
+    for path in sorted(cells.glob("s*/*_alignment.json")):
+        variant = path.name.removesuffix("_alignment.json")
+        summary = json.loads(path.read_text())
+        (seed,) = summary["seeds"]
+        for group in summary["groups"]:
+            metrics, literature = group["metrics"], group["literature"]
+            rows.setdefault((variant, group["method"]), {})[seed] = {
+                "error_inside": metrics["error_inside"],
+                "error_beyond": metrics["error_beyond"],
+                "radt_error": literature["radt_error"],
+                "band_error": literature["band_error"],
+                "best": metrics["best"],
+                "dataset_hash": summary["base_dataset_hash"],
+                "code_version": summary["code_version"],
+            }
+    return rows
+
+
+def _stats(by_seed: dict[int, dict[str, Any]]) -> dict[str, Any]:
+    out: dict[str, Any] = {"seeds": sorted(by_seed)}
+    for name in METRICS:
+        values = [by_seed[s][name] for s in sorted(by_seed)]
+        out[name] = {
+            "mean": statistics.fmean(values),
+            "std": statistics.pstdev(values),
+            "by_seed": values,
+        }
+    out["code_versions"] = sorted({r["code_version"] for r in by_seed.values()})
+    out["dataset_hashes"] = sorted({r["dataset_hash"] for r in by_seed.values()})
+    return out
+
+
+def _check(table: dict[str, dict[str, Any]]) -> dict[str, Any]:
+    def get(variant: str, method: str) -> dict[str, Any] | None:
+        return table.get(f"{variant}/{method}")
+
+    doctor, control, mtm = get("align", "doctor"), get("random", "doctor"), get("align", "mtm")
+    checks: dict[str, Any] = {}
+    if doctor and control:
+        for metric in ("error_beyond", "band_error"):
+            gain = control[metric]["mean"] - doctor[metric]["mean"]
+            spread = max(control[metric]["std"], doctor[metric]["std"])
+            checks[f"choice_beats_random_beyond ({metric})"] = {
+                "random_minus_choice": gain,
+                "seeds_std": spread,
+                "met": gain > spread,
+            }
+    if doctor and mtm:
+        for metric in ("error_beyond", "band_error"):
+            checks[f"doctor_below_mtm_beyond ({metric})"] = {
+                "doctor": doctor[metric]["mean"],
+                "mtm": mtm[metric]["mean"],
+                "met": doctor[metric]["mean"] < mtm[metric]["mean"],
+            }
+        for metric in ("error_inside", "radt_error"):
+            checks[f"doctor_no_worse_than_mtm_inside ({metric})"] = {
+                "doctor": doctor[metric]["mean"],
+                "mtm": mtm[metric]["mean"],
+                "met": doctor[metric]["mean"] <= mtm[metric]["mean"],
+            }
+    return checks
+
+
+def _markdown(table: dict[str, dict[str, Any]], checks: dict[str, Any]) -> str:
+    def cell(row: dict[str, Any], name: str, digits: int) -> str:
+        return f"{row[name]['mean']:.{digits}f} ± {row[name]['std']:.{digits}f}"
+
+    lines = [
+        "| variant | method | seeds | error inside | error beyond | RADT error inside | "
+        "band error beyond | best return |",
+        "|---|---|---|---|---|---|---|---|",
+    ]
+    for key, row in table.items():
+        variant, method = key.split("/")
+        lines.append(
+            f"| {VARIANTS.get(variant, variant)} | {method} | {len(row['seeds'])} | "
+            f"{cell(row, 'error_inside', 3)} | {cell(row, 'error_beyond', 3)} | "
+            f"{cell(row, 'radt_error', 1)} | {cell(row, 'band_error', 1)} | "
+            f"{cell(row, 'best', 0)} |"
+        )
+    lines += ["", "| bar (issue 38) | numbers | met |", "|---|---|---|"]
+    for name, check in checks.items():
+        numbers = ", ".join(f"{k} {v:.3f}" for k, v in check.items() if k != "met")
+        lines.append(f"| {name} | {numbers} | {'yes' if check['met'] else 'no'} |")
+    return "\n".join(lines) + "\n"
+
+
+def main(folder: Path) -> None:
+    rows = _seed_rows(folder / "cells")
+    order = {v: i for i, v in enumerate(VARIANTS)}
+    keys = sorted(rows, key=lambda k: (order.get(k[0], len(order)), k[1] != "doctor", k[1]))
+    table = {f"{variant}/{method}": _stats(rows[(variant, method)]) for variant, method in keys}
+    checks = _check(table)
+    record = {
+        "command": "python -m benchmarks.e2.bar_v04 " + str(folder),
+        "code_version": code_version(),
+        "about": __doc__.split("\n\n")[1].replace("\n", " ") if __doc__ else "",
+        "rows": table,
+        "bar": checks,
+    }
+    write_json(folder / "bar.json", record)
+    text = _markdown(table, checks)
+    write_text_atomic(folder / "bar.md", "# E2 at 0.4: the table and issue 38's bar\n\n" + text)
+    print(text)
+
+
+if __name__ == "__main__":
+    main(Path(sys.argv[1]) if len(sys.argv) > 1 else Path("docs/results/e2_alignment/v04"))
