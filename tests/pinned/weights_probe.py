@@ -34,12 +34,18 @@ def main() -> None:
     data = build_maze2d("maze2d-umaze", steps=3000, seed=0, progress=False)
     hashes = {}
     with tempfile.TemporaryDirectory() as tmp:
-        for method in sorted(METHODS):
-            config = preset("tiny", method=method, steps=STEPS, batch_size=8, seed=3, threads=1)
-            run = Path(tmp) / method
+        # every method at its defaults, and Doctor with each other value design
+        runs = [(m, {}) for m in sorted(METHODS)]
+        runs += [(f"doctor:{d}", {"value_design": d}) for d in ("paper", "iql")]
+        for name, extra in runs:
+            method = name.split(":")[0]
+            config = preset(
+                "tiny", method=method, steps=STEPS, batch_size=8, seed=3, threads=1, **extra
+            )
+            run = Path(tmp) / name.replace(":", "_")
             Trainer(config, run, dataset=data, progress=False).train()
             step = run / "checkpoints" / f"step_{STEPS:08d}" / "weights.safetensors"
-            hashes[method] = weights_hash(step)
+            hashes[name] = weights_hash(step)
     json.dump(hashes, sys.stdout, indent=1, sort_keys=True)
 
 
