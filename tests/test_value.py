@@ -1,5 +1,7 @@
 from __future__ import annotations
 
+from pathlib import Path
+
 import pytest
 import torch
 
@@ -27,7 +29,7 @@ def test_td_pairs_respect_padding_ends_and_the_shifted_window() -> None:
 
 
 def _constant_head(value: float) -> ValueHead:
-    head = ValueHead("causal", width=4, act_dim=2, hidden=8)
+    head = ValueHead(width=4, act_dim=2, hidden=8)
     with torch.no_grad():
         for parameter in head.parameters():
             parameter.zero_()
@@ -188,3 +190,33 @@ def test_a_value_end_that_leaves_q_without_a_target_is_refused(tiny_maze: Episod
         dataset=tiny_maze,
         progress=False,
     )
+
+
+def test_a_value_design_is_a_registered_head_class(tmp_path: Path) -> None:
+    """Issue 41 item 3: value designs are head classes in a registry, as the selection
+    rules are; a new one registers and trains through the config, and an unknown name is
+    refused with the registered ones."""
+    from doctor_rl.data.maze2d import build_maze2d
+    from doctor_rl.doctor.value import VALUE_HEADS, ValueHead, register_value_head, value_head
+    from doctor_rl.methods import preset
+    from doctor_rl.train import Trainer
+
+    assert list(VALUE_HEADS) == ["causal", "paper", "iql"]
+    with pytest.raises(ValueError, match=r"value_design must be one of causal, paper, iql"):
+        value_head("twin", 4, 2, 8)
+
+    class HalfHead(ValueHead):
+        name = "half"
+
+        def q(self, latent: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
+            return 0.5 * self.q1(latent, action)  # type: ignore[no-any-return]
+
+    register_value_head(HalfHead)
+    try:
+        data = build_maze2d("maze2d-umaze", steps=400, seed=0, progress=False)
+        config = preset("tiny", method="doctor", steps=2, value_design="half")
+        trainer = Trainer(config, tmp_path / "half", dataset=data, progress=False)
+        trainer.train()
+        assert isinstance(trainer.model.value_head, HalfHead)
+    finally:
+        del VALUE_HEADS["half"]

@@ -27,10 +27,11 @@ from doctor_rl.core.records import (
 from doctor_rl.core.runtime_config import RESUME_MAY_CHANGE as RESUME_MAY_CHANGE
 from doctor_rl.core.runtime_config import RUNTIME_FIELDS as RUNTIME_FIELDS
 from doctor_rl.core.runtime_config import RuntimeConfig as RuntimeConfig
+from doctor_rl.doctor.value import VALUE_HEADS
 from doctor_rl.tasks import Family, get_task
 
 Method = Literal["doctor", "mtm", "dt", "dt_check"]
-ValueDesign = Literal["causal", "paper", "iql"]
+ValueDesign = str  # a name in doctor_rl.doctor.value.VALUE_HEADS (causal, paper, iql)
 ValueEnd = Literal["episode", "termination"]
 ReconLoss = Literal["all", "masked"]
 Attention = Literal["bidirectional", "causal"]
@@ -202,7 +203,7 @@ class TrainConfig:
             )
         for name, allowed in (
             ("method", get_args(Method)),
-            ("value_design", get_args(ValueDesign)),
+            ("value_design", tuple(VALUE_HEADS)),
             ("value_end", get_args(ValueEnd)),
             ("recon_loss", get_args(ReconLoss)),
             ("td_normalization", get_args(TDNormalization)),

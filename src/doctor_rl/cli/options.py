@@ -125,6 +125,12 @@ def _windows() -> tuple[str, ...]:
     return tuple(selection._WINDOWS)
 
 
+def _value_heads() -> tuple[str, ...]:
+    from doctor_rl.doctor.value import VALUE_HEADS
+
+    return tuple(VALUE_HEADS)
+
+
 def _modes() -> tuple[str, ...]:
     from doctor_rl.cli._common import EVAL_MODES
 
@@ -138,7 +144,7 @@ _CHOICES: dict[str, Callable[[str], tuple[str, ...]]] = {
     "tasks": lambda _: _tasks(),
     "method": _methods,
     "methods": _methods,
-    "value_design": _literal("ValueDesign"),
+    "value_design": lambda _: _value_heads(),
     "value_end": _literal("ValueEnd"),
     "return_token": _literal("ReturnToken"),
     "mode": lambda _: _modes(),

@@ -66,7 +66,7 @@ class DoctorMethod(Method):
         td_grads: tuple[Tensor | None, ...] = (None,) * len(shared)
         if td_term.requires_grad:
             # "paper" reads q from the reconstruction pass: the graphs are shared there
-            keep = model.design == "paper"
+            keep = model.value_head.reads_reconstruction
             heads = [p for p in model.value_head.parameters() if p.requires_grad]
             grads = torch.autograd.grad(
                 td_term, shared + heads, retain_graph=keep, allow_unused=True

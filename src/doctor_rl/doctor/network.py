@@ -13,23 +13,21 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
 
-from doctor_rl.config import ModelConfig, TrainConfig, ValueDesign
+from doctor_rl.config import ModelConfig, TrainConfig
 from doctor_rl.data.normalization import Normalization
 from doctor_rl.doctor.model import MaskedTrajectoryModel, fed_return_tokens, inference_view
-from doctor_rl.doctor.value import ValueHead, td_loss, td_pairs
+from doctor_rl.doctor.value import ValueHead, td_loss, td_pairs, value_head
 
 
 class Doctor(nn.Module):
-    def __init__(
-        self, obs_dim: int, act_dim: int, context: int, model: ModelConfig, design: ValueDesign
-    ):
+    def __init__(self, obs_dim: int, act_dim: int, context: int, model: ModelConfig, design: str):
         super().__init__()
         self.transformer = MaskedTrajectoryModel(obs_dim, act_dim, context, model)
-        self.value_head = ValueHead(design, model.width, act_dim, model.value_width)
+        self.value_head: ValueHead = value_head(design, model.width, act_dim, model.value_width)
 
     @property
-    def design(self) -> ValueDesign:
-        return self.value_head.design
+    def design(self) -> str:
+        return self.value_head.name
 
     def value_inputs(
         self,
@@ -40,7 +38,7 @@ class Doctor(nn.Module):
     ) -> Tensor:
         """The latents q is computed from: the value pass, or (``paper``) the
         reconstruction pass's state-token latents."""
-        if self.design == "paper":
+        if self.value_head.reads_reconstruction:
             assert recon is not None
             return recon["latents"][:, :, 1]
         return self.transformer.value_latents(states, actions, timesteps)
@@ -65,7 +63,7 @@ class Doctor(nn.Module):
         (``recon_state_latents``, (E·N, width), from :meth:`predict_at`) or it is computed.
         """
         repeats = returns.shape[0] // states.shape[0]
-        if self.design == "paper":
+        if self.value_head.reads_reconstruction:
             if recon_state_latents is None:
                 visible = torch.from_numpy(inference_view(self.transformer.context, position)).to(
                     states.device
@@ -188,11 +186,12 @@ def joint_loss(
     latents = doctor.value_inputs(recon, states, actions, timesteps)
     shifted = shifted_window(batch)
     with torch.no_grad():
-        target_recon = target.transformer(*shifted, visible) if doctor.design == "paper" else None
+        reads_recon = doctor.value_head.reads_reconstruction
+        target_recon = target.transformer(*shifted, visible) if reads_recon else None
         next_target_latents = target.value_inputs(target_recon, *shifted[1:])
         here = (
             target.value_inputs(None, states, actions, timesteps)
-            if doctor.design == "iql"
+            if doctor.value_head.needs_target_latents
             else None
         )
     temporal = window_td(
@@ -256,7 +255,8 @@ _UNREAD_BY_TARGET = (
 
 def target_parameter_names(doctor: Doctor) -> list[str]:
     """The parameters the EMA target's bootstrap pass reads, in ``named_parameters`` order."""
-    unread = _UNREAD_BY_TARGET + (() if doctor.design == "paper" else ("transformer.mask_token",))
+    reads_recon = doctor.value_head.reads_reconstruction
+    unread = _UNREAD_BY_TARGET + (() if reads_recon else ("transformer.mask_token",))
     return [name for name, _ in doctor.named_parameters() if not name.startswith(unread)]
 
 
@@ -278,7 +278,7 @@ def value_calibration(
     over every valid step of a batch of windows (return units): Spearman's ρ, the mean
     of q − R and of |q − R| divided by the dataset's return range. A diagnostic of the
     value head (for ``paper``, q sees R itself, so it is not reported)."""
-    if doctor.design == "paper":
+    if doctor.value_head.reads_reconstruction:  # q sees R itself
         return {}
     latents = doctor.value_inputs(None, batch["states"], batch["actions"], batch["timesteps"])
     q = doctor.value_head.q(latents, batch["actions"]).float()

@@ -1,6 +1,7 @@
 """The value head and its TD loss (paper 3.2, Eq. 5; METHOD.md §4).
 
-Three designs, chosen by ``TrainConfig.value_design``:
+Three designs, chosen by ``TrainConfig.value_design``, each a head class registered in
+:data:`VALUE_HEADS`:
 
 - ``causal`` (default): ``Q(z_t, a_t)`` on the latent of the model's *value pass*
   (:meth:`MaskedTrajectoryModel.value_latents`: no return tokens, causal
@@ -32,12 +33,10 @@ Monte-Carlo return); a chain that leaves the data otherwise (a truncated episode
 
 from __future__ import annotations
 
-from typing import Any
+from typing import Any, ClassVar
 
 import torch
 from torch import Tensor, nn
-
-from doctor_rl.config import ValueDesign
 
 
 def expectile_loss(diff: Tensor, expectile: float) -> Tensor:
@@ -60,28 +59,127 @@ class _QNetwork(nn.Module):
 
 
 class ValueHead(nn.Module):
-    def __init__(self, design: ValueDesign, width: int, act_dim: int, hidden: int):
+    """The ``causal`` design (the default): one Q network on the value pass's latents,
+    trained by Eq. 5's expectile regression; its TD gradient reaches the transformer.
+
+    A design is a subclass registered in :data:`VALUE_HEADS` by its ``name``; what the
+    rest of Doctor asks of it are the class attributes below and :meth:`q`,
+    :meth:`successor_value` and :meth:`loss`."""
+
+    name: ClassVar[str] = "causal"
+    # q reads the reconstruction pass's state latents (which saw the return tokens)
+    # instead of the return-blind value pass: ``paper``.
+    reads_reconstruction: ClassVar[bool] = False
+    # The loss needs the EMA target's latents of the window itself (``iql``'s V target).
+    needs_target_latents: ClassVar[bool] = False
+
+    def __init__(self, width: int, act_dim: int, hidden: int):
         super().__init__()
-        self.design = design
         self.q1 = _QNetwork(width, act_dim, hidden)
-        self.q2 = _QNetwork(width, act_dim, hidden) if design == "iql" else None
-        self.v = (
-            nn.Sequential(nn.Linear(width, hidden), nn.ReLU(), nn.Linear(hidden, 1))
-            if design == "iql"
-            else None
-        )
+
+    @property
+    def design(self) -> str:
+        return self.name
 
     def q(self, latent: Tensor, action: Tensor) -> Tensor:
-        """The action value used by the double check (twin minimum for ``iql``)."""
-        if self.design == "iql":
-            latent = latent.detach()
-            assert self.q2 is not None
-            return torch.minimum(self.q1(latent, action), self.q2(latent, action))
+        """The action value used by the double check."""
         return self.q1(latent, action)  # type: ignore[no-any-return]
 
+    def successor_value(self, next_latents: Tensor, next_actions: Tensor) -> Tensor:
+        """What the bootstrap reads at the step n later (this head as the EMA target)."""
+        return self.q(next_latents, next_actions)
+
+    def loss(
+        self,
+        target_head: ValueHead,
+        latents: Tensor,
+        actions: Tensor,
+        target: Tensor,
+        used: Tensor,
+        count: Tensor,
+        expectile: float,
+        target_latents: Tensor | None,
+    ) -> dict[str, Tensor]:
+        """Eq. 5 against the TD targets ``target`` at the ``used`` positions."""
+        q = self.q(latents, actions).float()
+        loss = (expectile_loss(target - q, expectile) * used).sum() / count
+        zero = torch.zeros((), device=latents.device)
+        return {"td": loss if used.any() else zero, "q_mean": (q.detach() * used).sum() / count}
+
+
+class PaperHead(ValueHead):
+    """``paper``: the literal reading, ``Q(τ^z_t, a_t)`` on the reconstruction pass's
+    decoder latent of the state token (ablation; it sees the return tokens)."""
+
+    name: ClassVar[str] = "paper"
+    reads_reconstruction: ClassVar[bool] = True
+
+
+class IQLHead(ValueHead):
+    """``iql``: IQL-style twin Q and a V head on detached value-pass latents (no TD
+    gradient reaches the transformer), as the released code: V by expectile regression
+    on the target's ``min(Q̄)``, Q by MSE on ``r + γ V̄(next)``."""
+
+    name: ClassVar[str] = "iql"
+    needs_target_latents: ClassVar[bool] = True
+
+    def __init__(self, width: int, act_dim: int, hidden: int):
+        super().__init__(width, act_dim, hidden)
+        self.q2 = _QNetwork(width, act_dim, hidden)
+        self.v = nn.Sequential(nn.Linear(width, hidden), nn.ReLU(), nn.Linear(hidden, 1))
+
+    def q(self, latent: Tensor, action: Tensor) -> Tensor:
+        """The twin minimum, on detached latents."""
+        latent = latent.detach()
+        return torch.minimum(self.q1(latent, action), self.q2(latent, action))
+
     def state_value(self, latent: Tensor) -> Tensor:
-        assert self.v is not None
         return self.v(latent.detach()).squeeze(-1)  # type: ignore[no-any-return]
+
+    def successor_value(self, next_latents: Tensor, next_actions: Tensor) -> Tensor:
+        return self.state_value(next_latents)
+
+    def loss(
+        self,
+        target_head: ValueHead,
+        latents: Tensor,
+        actions: Tensor,
+        target: Tensor,
+        used: Tensor,
+        count: Tensor,
+        expectile: float,
+        target_latents: Tensor | None,
+    ) -> dict[str, Tensor]:
+        assert target_latents is not None
+        detached = latents.detach()
+        with torch.no_grad():
+            target_q = target_head.q(target_latents, actions).float()
+        v = self.state_value(latents).float()
+        v_loss = (expectile_loss(target_q - v, expectile) * used).sum() / count
+        q1 = self.q1(detached, actions).float()
+        q2 = self.q2(detached, actions).float()
+        q_loss = (((target - q1).square() + (target - q2).square()) * used).sum() / count
+        return {"td": v_loss + q_loss, "q_mean": (torch.minimum(q1, q2) * used).sum() / count}
+
+
+# The value designs by name (TrainConfig.value_design), as the selection rules are.
+VALUE_HEADS: dict[str, type[ValueHead]] = {h.name: h for h in (ValueHead, PaperHead, IQLHead)}
+
+
+def register_value_head(head: type[ValueHead]) -> type[ValueHead]:
+    """Register a value design under ``head.name`` (usable as a class decorator); the
+    config, the CLI's ``--value-design`` and Doctor's network then know it."""
+    if head.name in VALUE_HEADS and VALUE_HEADS[head.name] is not head:
+        raise ValueError(f"value design {head.name!r} is registered already")
+    VALUE_HEADS[head.name] = head
+    return head
+
+
+def value_head(design: str, width: int, act_dim: int, hidden: int) -> ValueHead:
+    """The head of ``design``; a ValueError naming the registered designs."""
+    if design not in VALUE_HEADS:
+        raise ValueError(f"value_design must be one of {', '.join(VALUE_HEADS)}, got {design!r}")
+    return VALUE_HEADS[design](width, act_dim, hidden)
 
 
 def td_pairs(mask: Tensor, next_mask: Tensor, chain_ends: Tensor) -> tuple[Tensor, Tensor]:
@@ -138,31 +236,14 @@ def td_loss(
     Monte-Carlo floor)."""
     used = bootstrap | terminal
     count = used.sum().clamp(min=1)
-    zero = torch.zeros((), device=latents.device)
     with torch.no_grad():
-        if head.design == "iql":
-            successor = target_head.state_value(next_target_latents)
-        else:
-            successor = target_head.q(next_target_latents, next_actions)
+        successor = target_head.successor_value(next_target_latents, next_actions)
         target = td_targets(
             ahead_rewards.float(), successor.float(), bootstrap, terminal, discount, steps
         )
         if floor is not None:
             target = torch.maximum(target, floor.float())
-    if head.design == "iql":
-        assert head.q2 is not None and target_latents is not None
-        detached = latents.detach()
-        with torch.no_grad():
-            target_q = target_head.q(target_latents, actions).float()
-        v = head.state_value(latents).float()
-        v_loss = (expectile_loss(target_q - v, expectile) * used).sum() / count
-        q1 = head.q1(detached, actions).float()
-        q2 = head.q2(detached, actions).float()
-        q_loss = (((target - q1).square() + (target - q2).square()) * used).sum() / count
-        return {"td": v_loss + q_loss, "q_mean": (torch.minimum(q1, q2) * used).sum() / count}
-    q = head.q(latents, actions).float()
-    loss = (expectile_loss(target - q, expectile) * used).sum() / count
-    return {"td": loss if used.any() else zero, "q_mean": (q.detach() * used).sum() / count}
+    return head.loss(target_head, latents, actions, target, used, count, expectile, target_latents)
 
 
 def positions_with_target(

@@ -60,7 +60,7 @@ class CheckedDT(Doctor):
     def __init__(self, obs_dim: int, act_dim: int, context: int, model: ModelConfig):
         nn.Module.__init__(self)
         self.transformer = ValuePassDT(obs_dim, act_dim, context, model)
-        self.value_head = ValueHead("causal", model.width, act_dim, model.value_width)
+        self.value_head = ValueHead(model.width, act_dim, model.value_width)
 
 
 def dt_check_loss(
