@@ -18,7 +18,7 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from doctor_rl.config import ModelConfig, RuntimeConfig, TrainConfig
+from doctor_rl.config import ExperimentalConfig, ModelConfig, RuntimeConfig, TrainConfig
 from doctor_rl.core.records import from_record
 from doctor_rl.data.normalization import Normalization
 from doctor_rl.doctor.double_check import DoubleCheckConfig
@@ -30,7 +30,8 @@ from doctor_rl.methods import preset
 # (returns can be negative). Everything else must be positive.
 ZERO_OK = {
     "TrainConfig": {"seed", "warmup_steps", "lr_floor", "weight_decay", "value_weight_decay"}
-    | {"td_weight", "order_weight", "betas", "mask_mode_weights", "recon_weights"},
+    | {"td_weight", "betas", "mask_mode_weights", "recon_weights"},
+    "ExperimentalConfig": {"order_weight"},
     "ModelConfig": {"dropout"},
     "RuntimeConfig": {"keep_checkpoints"},
     "Normalization": {"max_timestep", "reward_mean_square", "return_variance"},
@@ -73,6 +74,11 @@ RECORDS: dict[str, tuple[Callable[[], dict[str, Any]], Callable[[dict[str, Any]]
     "TrainConfig": (_train, lambda d: TrainConfig.from_dict(d, "config.json"), ""),
     "ModelConfig": (_train, lambda d: TrainConfig.from_dict(d, "config.json"), "model"),
     "RuntimeConfig": (_train, lambda d: TrainConfig.from_dict(d, "config.json"), "runtime"),
+    "ExperimentalConfig": (
+        _train,
+        lambda d: TrainConfig.from_dict(d, "config.json"),
+        "experimental",
+    ),
     "Normalization": (
         _normalization,
         lambda d: from_record(Normalization, d, "normalization.json"),
@@ -98,6 +104,7 @@ CLASSES = {
     "TrainConfig": TrainConfig,
     "ModelConfig": ModelConfig,
     "RuntimeConfig": RuntimeConfig,
+    "ExperimentalConfig": ExperimentalConfig,
     "Normalization": Normalization,
     "BaselineConfig": BaselineConfig,
     "DoubleCheckConfig": DoubleCheckConfig,

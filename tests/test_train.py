@@ -255,7 +255,7 @@ def test_reconstruction_counts_every_valid_token_by_default(
     the masked ones only. Checked against a by-hand computation on one batch."""
     trainer = _trainer(tiny_maze, tmp_path / recon_loss, recon_loss=recon_loss)
     assert trainer.target is not None
-    assert preset("tiny").recon_loss == "all"
+    assert preset("tiny").experimental.recon_loss == "all"
     batch = batch_to_tensors(trainer.sampler.sample(16), trainer.normalization)
     context = trainer.context
     visible = torch.from_numpy(inference_view(context, 2))
@@ -375,20 +375,37 @@ def test_config_refuses_bad_values_where_it_is_built(
         TrainConfig.from_dict(data)
 
 
-def test_cli_train_refuses_an_unknown_value_design_in_one_line(tmp_path: Path) -> None:
+@pytest.mark.parametrize(
+    "option", ["--value-design", "--td-steps", "--value-end", "--mc-floor", "--order-weight"]
+)
+def test_train_does_not_expose_the_research_knobs(tmp_path: Path, option: str) -> None:
+    """Issue 41 item 3: the research knobs (TrainConfig.experimental) are options of the
+    ``experiment`` commands only; ``train``, the product command, does not take them."""
     from typer.testing import CliRunner
 
     from doctor_rl.cli import app
 
     out = tmp_path / "run"
-    result = CliRunner().invoke(
-        app, ["train", "--preset", "tiny", "--value-design", "typo", "--out", str(out), "--quiet"]
-    )
-    assert result.exit_code == 2
-    assert result.output.strip().splitlines() == [
-        "error: --value-design must be one of causal, paper, iql, got 'typo'"
-    ]
+    result = CliRunner().invoke(app, ["train", "--preset", "tiny", option, "1", "--out", str(out)])
+    assert result.exit_code == 2 and "No such option" in result.output, result.output
     assert not out.exists()
+
+
+def test_a_config_written_before_0_4_reads_its_research_knobs_into_experimental() -> None:
+    """0.3's config.json has value_design, td_steps, … at the top level: they are read
+    into ``experimental``, and a record with one in both places is refused."""
+    from doctor_rl.core.records import RecordError
+
+    old = preset("tiny").to_dict()
+    research = old.pop("experimental")
+    old.update(research | {"td_steps": 3, "value_end": "termination"})
+    config = TrainConfig.from_dict(old)
+    assert (config.experimental.td_steps, config.experimental.value_end) == (3, "termination")
+    assert config.to_dict()["experimental"]["td_steps"] == 3 and "td_steps" not in config.to_dict()
+    with pytest.raises(
+        RecordError, match=r"td_steps is given at the top level and an? experimental"
+    ):
+        TrainConfig.from_dict({**preset("tiny").to_dict(), "td_steps": 3})
 
 
 def test_a_run_keeps_its_newest_checkpoints_and_no_interrupted_save(

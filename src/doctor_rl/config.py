@@ -27,13 +27,11 @@ from doctor_rl.core.records import (
 from doctor_rl.core.runtime_config import RESUME_MAY_CHANGE as RESUME_MAY_CHANGE
 from doctor_rl.core.runtime_config import RUNTIME_FIELDS as RUNTIME_FIELDS
 from doctor_rl.core.runtime_config import RuntimeConfig as RuntimeConfig
-from doctor_rl.doctor.value import VALUE_HEADS
+from doctor_rl.experimental_config import EXPERIMENTAL_FIELDS as EXPERIMENTAL_FIELDS
+from doctor_rl.experimental_config import ExperimentalConfig as ExperimentalConfig
 from doctor_rl.tasks import Family, get_task
 
 Method = Literal["doctor", "mtm", "dt", "dt_check"]
-ValueDesign = str  # a name in doctor_rl.doctor.value.VALUE_HEADS (causal, paper, iql)
-ValueEnd = Literal["episode", "termination"]
-ReconLoss = Literal["all", "masked"]
 Attention = Literal["bidirectional", "causal"]
 ReturnToken = Literal["return_to_go", "average"]
 TDNormalization = Literal["none", "return_std", "reward"]
@@ -137,38 +135,12 @@ class TrainConfig:
     td_normalization: TDNormalization = "return_std"
     td_weight: float = 1.0  # weight of the TD loss in Eq. 6, in td_normalization's unit
     target_ema: float = 0.005  # Polyak rate of the EMA target used for the bootstrap
-    # Issue 38 item 6(b), beyond the paper: Q-align DT's ordering term (Yang & Zhang,
-    # ICML 2026) on Doctor's transformer. Each window's return tokens are shifted by one
-    # draw of N(0, order_noise²) (in units of the data's best return) and the action
-    # predicted under the shift must not have a lower q (the value head held fixed) than
-    # the one under the data's tokens when the shift is up, nor higher when it is down.
-    # 0 (default): off, and no random numbers are drawn (doctor_rl.doctor.network.order_loss).
-    order_weight: float = 0.0
-    order_noise: float = 0.5
-    value_design: ValueDesign = "causal"  # see doctor_rl.doctor.value (METHOD.md §4)
-    # Where q's target is the reward alone: "episode" = every episode end of the data
-    # (the return token stops there too), "termination" = only true terminations.
-    # "episode" by default: the return token is the return to the end of the data's
-    # episode, so q must be too (at γ = 1 a truncated episode has no other anchor).
-    value_end: ValueEnd = "episode"
-    # Lower-bound the TD target by the data's return-to-go (Monte-Carlo floor, as in
-    # MCAC, Wilcox et al. 2022): anchors q to returns the data shows are reachable.
-    value_mc_floor: bool = False
-    # n of the n-step TD target (1: Eq. 5 as written): the data's rewards of n steps,
-    # then the EMA target's q at the K-step view n steps later (doctor_rl.doctor.value); a chain
-    # that meets its episode's end first is the return-to-go (Monte Carlo). 1000 (0.4),
-    # chosen by measurement (docs/method.md, "The TD target's length"): one step moves
-    # value back one step per target update, which at γ = 1 over 1000-step episodes left
-    # q unable to rank states (ρ 0.34 → 0.87 on hopper-medium-replay).
-    td_steps: int = 1000
     # Share of each modality's tokens KEPT visible before AUTO_MASK cuts the future, one
     # drawn per modality and batch (paper D.1, "similar to Wu et al. 2023a"; 1.0 keeps all).
     mask_ratios: tuple[float, ...] = (0.6, 0.7, 0.8, 0.85, 0.9, 0.95, 1.0)
     # AUTO_MASK's mode weights (states, returns, actions): the modality from which position
     # p on is masked. Released code: (0, 0, 1); MTM's own config: (0.2, 0.1, 0.7).
     mask_mode_weights: tuple[float, float, float] = (0.0, 0.0, 1.0)
-    # Reconstruction loss over "all" valid tokens (MTM) or only the "masked" ones.
-    recon_loss: ReconLoss = "all"
     # Weights of the three reconstruction terms (returns, states, actions) in Eq. 6. MTM
     # and the paper weight them equally; (0, 0, 1) trains on the actions alone.
     recon_weights: tuple[float, float, float] = (1.0, 1.0, 1.0)
@@ -176,6 +148,9 @@ class TrainConfig:
     seed: int = 0  # seeds the sampler, masks, initialisation and dropout
     model: ModelConfig = field(default_factory=ModelConfig)
     runtime: RuntimeConfig = field(default_factory=RuntimeConfig)
+    # Research knobs (value designs kept for ablation, value end, MC floor, TD length,
+    # masked-only loss, the ordering term): doctor_rl.experimental_config.
+    experimental: ExperimentalConfig = field(default_factory=ExperimentalConfig)
 
     def __post_init__(self) -> None:
         """Enumerated fields, counts, rates and the mask settings are checked here, where
@@ -203,9 +178,6 @@ class TrainConfig:
             )
         for name, allowed in (
             ("method", get_args(Method)),
-            ("value_design", tuple(VALUE_HEADS)),
-            ("value_end", get_args(ValueEnd)),
-            ("recon_loss", get_args(ReconLoss)),
             ("td_normalization", get_args(TDNormalization)),
         ):
             value = getattr(self, name)
@@ -217,15 +189,15 @@ class TrainConfig:
             raise ValueError(f"expectile must be in (0, 1) or None, got {self.expectile!r}")
         if not (math.isfinite(self.discount) and 0.0 < self.discount <= 1.0):
             raise ValueError(f"discount must be in (0, 1], got {self.discount}")
-        for name in ("batch_size", "steps", "td_steps"):
+        for name in ("batch_size", "steps"):
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, int) or not 1 <= value <= COUNT_MAX:
                 raise ValueError(f"{name} must be a positive integer ≤ {COUNT_MAX}, got {value!r}")
-        for name in ("td_weight", "order_weight"):
+        for name in ("td_weight",):
             value = getattr(self, name)
             if not (math.isfinite(value) and value >= 0):
                 raise ValueError(f"{name} must be finite and ≥ 0, got {value!r}")
-        for name in ("lr", "value_lr", "grad_clip", "order_noise"):
+        for name in ("lr", "value_lr", "grad_clip"):
             value = getattr(self, name)
             if not (math.isfinite(value) and value > 0):
                 raise ValueError(f"{name} must be a finite positive number, got {value!r}")
@@ -280,18 +252,24 @@ class TrainConfig:
 
 
 def _migrate(data: dict[str, Any], where: str) -> dict[str, Any]:
-    """0.2.0 kept the runtime settings beside the hyper-parameters; they now sit in
-    ``runtime``. A record with them in both places is refused (which would count?)."""
-    flat = [name for name in RUNTIME_FIELDS if name in data]
-    if not flat:
-        return data
-    if "runtime" in data:
-        raise RecordError(
-            f"{where}: {flat[0]} is given at the top level and a runtime object is given too; "
-            f"since 0.3.0 {', '.join(RUNTIME_FIELDS)} belong in runtime only"
-        )
-    data = dict(data)
-    data["runtime"] = {name: data.pop(name) for name in flat}
+    """Older records kept the runtime settings (before 0.3.0) and the research knobs
+    (before 0.4.0) beside the hyper-parameters; they now sit in ``runtime`` and
+    ``experimental``. A record with one in both places is refused (which would count?)."""
+    for group, names, since in (
+        ("runtime", RUNTIME_FIELDS, "0.3.0"),
+        ("experimental", EXPERIMENTAL_FIELDS, "0.4.0"),
+    ):
+        flat = [name for name in names if name in data]
+        if not flat:
+            continue
+        if group in data:
+            article = "an" if group[0] in "aeiou" else "a"
+            raise RecordError(
+                f"{where}: {flat[0]} is given at the top level and {article} {group} object "
+                f"is given too; since {since} {', '.join(names)} belong in {group} only"
+            )
+        data = dict(data)
+        data[group] = {name: data.pop(name) for name in flat}
     return data
 
 
@@ -334,15 +312,19 @@ def shared_preset(name: str, task: str, method: Method) -> TrainConfig:
 
 def apply_overrides(config: TrainConfig, overrides: dict[str, Any]) -> TrainConfig:
     """``overrides``: TrainConfig fields, a ``model`` dict of ModelConfig fields, and
-    runtime fields by their own names (``threads=1``), as the CLI and sweeps pass them."""
+    runtime and experimental fields by their own names (``threads=1``, ``td_steps=3``),
+    as the CLI and sweeps pass them."""
     overrides = dict(overrides)
     model_overrides = overrides.pop("model", None)
     runtime_overrides = {k: overrides.pop(k) for k in RUNTIME_FIELDS if k in overrides}
+    research = {k: overrides.pop(k) for k in EXPERIMENTAL_FIELDS if k in overrides}
     config = dataclasses.replace(config, **overrides)
     if model_overrides:
         config.model = dataclasses.replace(config.model, **model_overrides)
     if runtime_overrides:
         config.runtime = dataclasses.replace(config.runtime, **runtime_overrides)
+    if research:
+        config.experimental = dataclasses.replace(config.experimental, **research)
     return config
 
 
@@ -356,6 +338,7 @@ def resume_fixed(config: TrainConfig) -> dict[str, Any]:
     runtime = data.pop("runtime")
     data.pop("steps")
     data.update({f"runtime.{k}": v for k, v in runtime.items() if k not in RESUME_MAY_CHANGE})
+    data.update({f"experimental.{k}": v for k, v in data.pop("experimental").items()})
     return data
 
 

@@ -130,7 +130,7 @@ class Trainer:
             self.context,
             seed=config.seed,
             return_discount=config.discount,
-            lookahead=config.td_steps,
+            lookahead=config.experimental.td_steps,
         )
         self.mask_rng = np.random.default_rng([config.seed, 1])
         self.method = get_method(config.method)
@@ -231,7 +231,7 @@ class Trainer:
             seed=0,
             return_discount=self.config.discount,
             rng=rng,
-            lookahead=self.config.td_steps,
+            lookahead=self.config.experimental.td_steps,
         )
 
     # ------------------------------------------------------------------ one step

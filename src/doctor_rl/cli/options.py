@@ -106,9 +106,10 @@ def _methods(command: str) -> tuple[str, ...]:
 
 def _literal(name: str) -> Callable[[str], tuple[str, ...]]:
     def allowed(_: str) -> tuple[str, ...]:
-        from doctor_rl import config
+        from doctor_rl import config, experimental_config
 
-        return tuple(get_args(getattr(config, name)))
+        where = config if hasattr(config, name) else experimental_config
+        return tuple(get_args(getattr(where, name)))
 
     return allowed
 

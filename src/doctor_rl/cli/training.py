@@ -13,7 +13,6 @@ from doctor_rl.cli._common import (
     MaskRatiosOpt,
     ReconWeightsOpt,
     ReturnTokenOpt,
-    TDStepsOpt,
     _clean_errors,
     app,
     masking_overrides,
@@ -28,10 +27,12 @@ _PRESET_SIZE_FIELDS = ("model", "batch_size", "context", "warmup_steps", "checkp
 
 def _setting(config: TrainConfig, name: str) -> Any:
     """A field of ``config`` by its option name (runtime settings live in ``runtime``)."""
-    from doctor_rl.config import RUNTIME_FIELDS
+    from doctor_rl.config import EXPERIMENTAL_FIELDS, RUNTIME_FIELDS
 
     if name == "return_token":
         return config.model.return_token
+    if name in EXPERIMENTAL_FIELDS:
+        return getattr(config.experimental, name)
     return getattr(config.runtime if name in RUNTIME_FIELDS else config, name)
 
 
@@ -53,8 +54,6 @@ def train(
     dataset: Annotated[str | None, typer.Option(help="Dataset spec; default: the task's.")] = None,
     steps: Annotated[int | None, typer.Option(help="Override the preset's step count.")] = None,
     discount: Annotated[float | None, typer.Option(help="Override γ.")] = None,
-    value_design: Annotated[str | None, typer.Option(help="causal, paper or iql.")] = None,
-    td_steps: TDStepsOpt = None,
     bf16: Annotated[bool | None, typer.Option("--bf16/--no-bf16", help="bf16 autocast.")] = None,
     threads: Annotated[int | None, typer.Option(help="torch threads.")] = None,
     device: Annotated[
@@ -79,8 +78,6 @@ def train(
         "seed": seed,
         "dataset": dataset,
         "discount": discount,
-        "value_design": value_design,
-        "td_steps": td_steps,
         "bf16": bf16,
         "device": device,
         "mask_ratios": None,
@@ -120,8 +117,6 @@ def train(
         overrides: dict[str, Any] = {"seed": 0 if seed is None else seed, "dataset": dataset}
         for key in (
             "discount",
-            "value_design",
-            "td_steps",
             "bf16",
             "device",
             "mask_ratios",

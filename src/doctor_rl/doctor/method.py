@@ -26,7 +26,7 @@ class DoctorMethod(Method):
     def build(
         self, config: TrainConfig, obs_dim: int, act_dim: int, context: int
     ) -> tuple[nn.Module, nn.Module | None, Optimizers]:
-        doctor = Doctor(obs_dim, act_dim, context, config.model, config.value_design)
+        doctor = Doctor(obs_dim, act_dim, context, config.model, config.experimental.value_design)
         target, optimizers = with_value_head(doctor, config)
         return doctor, target, optimizers
 
@@ -47,7 +47,11 @@ class DoctorMethod(Method):
             return joint_loss(model, target, batch, visible, config, expectile, td=False)
         unit = normalization.td_loss_unit(config.td_normalization)
         # the ordering term's margin in standard deviations of the scaled return-to-go
-        q_unit = normalization.td_loss_unit("return_std") ** 0.5 if config.order_weight else 1.0
+        q_unit = (
+            normalization.td_loss_unit("return_std") ** 0.5
+            if config.experimental.order_weight
+            else 1.0
+        )
         return joint_loss(
             model, target, batch, visible, config, expectile, td_unit=unit, q_unit=q_unit
         )

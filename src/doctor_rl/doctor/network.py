@@ -128,7 +128,9 @@ def order_loss(
     return token's effect on the proposed action, not q. ``q_unit``: the std of the
     scaled return-to-go, so the margin is in the TD term's unit."""
     returns, mask = batch["returns_to_go"], batch["mask"]
-    shift = config.order_noise * torch.randn(returns.shape[0], 1, device=returns.device)
+    shift = config.experimental.order_noise * torch.randn(
+        returns.shape[0], 1, device=returns.device
+    )
     moved = doctor.transformer(
         (returns + shift) * mask, batch["states"], batch["actions"], batch["timesteps"], visible
     )
@@ -165,7 +167,7 @@ def joint_loss(
     recon = doctor.transformer(returns, states, actions, timesteps, visible)
     context = states.shape[1]
     counted = torch.ones(3 * context, dtype=torch.bool, device=states.device)
-    if config.recon_loss == "masked":
+    if config.experimental.recon_loss == "masked":
         counted[visible] = False
     counted = counted.view(context, 3)
     valid = mask.float()
@@ -202,9 +204,9 @@ def joint_loss(
     losses["recon"] = _weighted_recon(losses, config)
     losses["td_term"] = config.td_weight * losses["td"]
     losses["loss"] = losses["recon"] + losses["td_term"]
-    if config.order_weight > 0:
+    if config.experimental.order_weight > 0:
         order = order_loss(doctor, recon, latents, batch, visible, config, q_unit)
-        losses["order_term"] = config.order_weight * order
+        losses["order_term"] = config.experimental.order_weight * order
         losses["loss"] = losses["loss"] + losses["order_term"]
     losses["td_share_loss"] = (losses["td_term"] / losses["loss"].clamp(min=1e-30)).detach()
     return losses
@@ -224,7 +226,9 @@ def window_td(
     Doctor's value head: ``latents`` the online model's value latents of the window,
     ``next_target_latents`` the EMA target's of the window shifted by ``td_steps``,
     ``here`` the target's of the window itself (``iql`` only)."""
-    ends = "ahead_episode_ends" if config.value_end == "episode" else "ahead_terminations"
+    ends = (
+        "ahead_episode_ends" if config.experimental.value_end == "episode" else "ahead_terminations"
+    )
     bootstrap, terminal = td_pairs(batch["mask"], batch["next_mask"], batch[ends])
     return td_loss(
         doctor.value_head,
@@ -239,8 +243,8 @@ def window_td(
         next_target_latents=next_target_latents,
         next_actions=batch["next_actions"],
         target_latents=here,
-        floor=batch["returns_to_go"] if config.value_mc_floor else None,
-        steps=config.td_steps,
+        floor=batch["returns_to_go"] if config.experimental.value_mc_floor else None,
+        steps=config.experimental.td_steps,
     )
 
 

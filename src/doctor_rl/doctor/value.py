@@ -268,10 +268,11 @@ def check_value_targets(config: Any, dataset: Any) -> None:
     every episode of data with no terminations (Maze2D, a truncated locomotion set)."""
     lengths = dataset.episode_lengths
     terminated = dataset.terminations[dataset.episode_starts[1:] - 1]
-    if positions_with_target(lengths, terminated, config.td_steps, config.value_end) == 0:
+    td_steps, value_end = config.experimental.td_steps, config.experimental.value_end
+    if positions_with_target(lengths, terminated, td_steps, value_end) == 0:
         raise ValueError(
-            f"value_end 'termination' with td_steps {config.td_steps}: no step of this "
+            f"value_end 'termination' with td_steps {td_steps}: no step of this "
             f"data gets a TD target (no episode terminates, and none is longer than "
-            f"{config.td_steps} steps), so q would learn nothing; use value_end 'episode' "
+            f"{td_steps} steps), so q would learn nothing; use value_end 'episode' "
             f"or td_steps below {int(lengths.max())}"
         )
