@@ -6,15 +6,16 @@ environment. Adding a method to the registry adds it here."""
 from __future__ import annotations
 
 import dataclasses
+import re
 from pathlib import Path
-from typing import get_args
+from typing import Any
 
 import numpy as np
 import pytest
 import torch
 
 import doctor_rl
-from doctor_rl.config import Method
+from doctor_rl.config import TrainConfig
 from doctor_rl.data.dataset import EpisodeDataset
 from doctor_rl.doctor.double_check import DoubleCheckConfig
 from doctor_rl.envs import make_env
@@ -23,8 +24,11 @@ from doctor_rl.tasks import get_task
 from doctor_rl.train import Trainer
 
 
-def test_the_registry_holds_the_configs_methods() -> None:
-    assert tuple(METHODS) == get_args(Method)
+def test_the_config_knows_no_method_list_of_its_own() -> None:
+    """The registry is the only list of methods: the config takes any name, and the
+    name is refused where the method is looked up, with the registry's names."""
+    assert tuple(METHODS) == ("doctor", "mtm", "dt", "dt_check")
+    assert TrainConfig(method="not-yet-registered").method == "not-yet-registered"
     with pytest.raises(ValueError, match="doctor, mtm, dt"):
         get_method("cql")
 
@@ -188,3 +192,59 @@ def test_acting_sees_what_training_showed(
                 view = torch.from_numpy(inference_view(context, position))
                 trained = transformer(*inputs, view)["actions"][0, position]
         np.testing.assert_allclose(acted[0], trained.numpy(), atol=1e-5, err_msg=f"step {t}")
+
+
+def test_a_method_from_its_own_package_trains_through_the_cli_with_one_registration(
+    tiny_maze: EpisodeDataset, tmp_path: Path
+) -> None:
+    """Issue 41's bar: a toy return-conditioned method (``tests/toy_method/``) is added by
+    one ``register_method`` line; ``doctor-rl train --method toy`` trains it 2 steps,
+    logs its own metric, checkpoints it, and the agent loads it and acts."""
+    import csv
+
+    from typer.testing import CliRunner
+
+    from doctor_rl.agent import Agent
+    from doctor_rl.cli import app
+    from doctor_rl.data.loaders import save_hdf5
+    from doctor_rl.methods import register_method
+    from tests.toy_method import ToyMethod
+
+    data = save_hdf5(tiny_maze, tmp_path / "maze.hdf5")
+    register_method(ToyMethod())
+    try:
+        out = tmp_path / "toy"
+        args = ["train", "--method", "toy", "--preset", "tiny", "--steps", "2"]
+        result = CliRunner().invoke(app, [*args, "--dataset", str(data), "--out", str(out)])
+        assert result.exit_code == 0, result.output
+        with (out / "metrics.csv").open() as f:
+            rows = list(csv.DictReader(f))
+        assert [r["step"] for r in rows] == ["1", "2"] and float(rows[-1]["action_mse"]) > 0
+        assert "td" not in rows[0]  # no other method's columns
+        agent = Agent.load(out)
+        policy = agent.batched_policy(np.array([10.0, 20.0]))
+        obs = np.zeros((2, tiny_maze.obs_dim), dtype=np.float32)
+        assert policy.act(obs).shape == (2, tiny_maze.act_dim)
+    finally:
+        METHODS.pop("toy")
+
+
+@pytest.mark.parametrize(
+    ("method", "override", "named"),
+    [
+        ("dt", {"td_steps": 3}, "experimental.td_steps = 3"),
+        ("dt", {"mask_ratios": (1.0,)}, "mask_ratios = (1.0,)"),
+        ("mtm", {"value_lr": 1e-3}, "value_lr = 0.001"),
+        ("dt_check", {"recon_weights": (0.0, 0.0, 1.0)}, "recon_weights = (0.0, 0.0, 1.0)"),
+    ],
+)
+def test_a_method_refuses_fields_it_does_not_use(
+    tiny_maze: EpisodeDataset, tmp_path: Path, method: str, override: dict[str, Any], named: str
+) -> None:
+    """Issue 41 item 1: DT has neither a value head nor masks, MTM no value head,
+    dt_check no masks; a field of theirs set to anything but its default was ignored in
+    silence, and is refused now, by name. Doctor takes them all."""
+    config = preset("tiny", method=method, **override)
+    with pytest.raises(ValueError, match=re.escape(named)):
+        Trainer(config, tmp_path / method, dataset=tiny_maze, progress=False)
+    Trainer(preset("tiny", method="doctor", **override), tmp_path / "d", dataset=tiny_maze)

@@ -17,6 +17,7 @@ from doctor_rl.data.dataset import EpisodeDataset
 from doctor_rl.doctor.model import inference_view
 from doctor_rl.doctor.network import Doctor, joint_loss
 from doctor_rl.methods import preset
+from doctor_rl.methods.base import StepInputs
 from doctor_rl.train import Trainer, batch_to_tensors, learning_rate
 
 
@@ -294,14 +295,12 @@ def test_recon_weights_scale_each_reconstruction_term(
         visible = torch.from_numpy(inference_view(trainer.context, 2))
         trainer.model.eval()
         with torch.no_grad():
-            losses[weights] = trainer.method.loss(  # type: ignore[attr-defined]
+            losses[weights] = trainer.method.loss(
                 trainer.model,
                 trainer.target,
                 batch,
-                visible,
                 trainer.config,
-                0.7,
-                trainer.normalization,
+                StepInputs(trainer.normalization, visible),
             )
     assert preset("tiny").recon_weights == (1.0, 1.0, 1.0)
     parts = losses[(1.0, 1.0, 1.0)]
@@ -474,8 +473,8 @@ def test_the_split_backward_gives_the_gradient_of_the_sum(
     model.eval()  # no dropout: the two passes below see the same network
 
     def loss() -> dict[str, torch.Tensor]:
-        return method.loss(  # type: ignore[no-any-return]
-            model, trainer.target, batch, visible, trainer.config, 0.7, trainer.normalization
+        return method.loss(
+            model, trainer.target, batch, trainer.config, StepInputs(trainer.normalization, visible)
         )
 
     model.zero_grad(set_to_none=True)
@@ -549,10 +548,8 @@ def test_the_ordering_term_trains_the_return_tokens_effect_not_q(
             trainer.model,
             trainer.target,
             batch,
-            visible,
             trainer.config,
-            0.7,
-            trainer.normalization,
+            StepInputs(trainer.normalization, visible),
         )
         assert ("order_term" in losses) is (weight > 0)
         assert torch.equal(torch.get_rng_state(), state) is (weight == 0)

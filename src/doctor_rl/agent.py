@@ -22,7 +22,6 @@ from doctor_rl.doctor.double_check import (
 from doctor_rl.history import ReturnConditionedHistory
 from doctor_rl.methods import get_method
 from doctor_rl.tasks import Task, get_task
-from doctor_rl.train import build_model
 
 
 class Agent:
@@ -69,7 +68,8 @@ class Agent:
                 f"(return_token {config.model.return_token!r}) feeds "
                 f"{config.model.token_horizon!r}; the two files are not from one run"
             )
-        model, _, _ = build_model(config, task.obs_dim, task.act_dim, config.resolved_context())
+        method = get_method(config.method)
+        model, _, _ = method.build(config, task.obs_dim, task.act_dim, config.resolved_context())
         load_weights(checkpoint, model)
         model.to(chosen)
         return cls(run_dir, checkpoint, config, normalization, model, dataset_record)

@@ -31,7 +31,7 @@ from doctor_rl.experimental_config import EXPERIMENTAL_FIELDS as EXPERIMENTAL_FI
 from doctor_rl.experimental_config import ExperimentalConfig as ExperimentalConfig
 from doctor_rl.tasks import Family, get_task
 
-Method = Literal["doctor", "mtm", "dt", "dt_check"]
+Method = str  # a name in the registry, doctor_rl.methods (doctor, mtm, dt, dt_check, …)
 Attention = Literal["bidirectional", "causal"]
 ReturnToken = Literal["return_to_go", "average"]
 TDNormalization = Literal["none", "return_std", "reward"]
@@ -106,8 +106,8 @@ class ModelConfig:
 @dataclass
 class TrainConfig:
     task: str = "maze2d-umaze"  # task name from the registry
-    # doctor; mtm (no TD loss, no double check); dt (dt/model.py); dt_check (DT with
-    # Doctor's value head and double check, dt/check.py; issue 38 item 6a)
+    # a registered method (doctor_rl.methods: doctor, mtm, dt, dt_check, or one added with
+    # register_method); checked where the method is looked up, with the registry's names
     method: Method = "doctor"
     dataset: str | None = None  # dataset spec (task name, Minari id, HDF5 path); None: the task's
     context: int | None = None  # window length K; None: paper D.2 per family (4 / 10 / 12)
@@ -176,10 +176,7 @@ class TrainConfig:
                 "recon_weights must be three finite non-negative weights of the reconstruction "
                 f"terms (returns, states, actions) with a positive sum, got {recon}"
             )
-        for name, allowed in (
-            ("method", get_args(Method)),
-            ("td_normalization", get_args(TDNormalization)),
-        ):
+        for name, allowed in (("td_normalization", get_args(TDNormalization)),):
             value = getattr(self, name)
             if value not in allowed:
                 raise ValueError(f"{name} must be one of {', '.join(allowed)}, got {value!r}")
@@ -207,6 +204,8 @@ class TrainConfig:
         """The fields the checks above leave open: the seed, warm-up, the rates and
         decays (``target_ema`` in (0, 1]), the window length (a negative one reached
         ``torch.zeros`` in ``eval``)."""
+        if not isinstance(self.method, str) or not self.method.strip():
+            raise ValueError(f"method must be a method name, got {self.method!r}")
         if not isinstance(self.task, str) or not self.task.strip():
             raise ValueError(f"task must be a task name, got {self.task!r}")
         if self.dataset is not None and (

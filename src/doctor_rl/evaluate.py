@@ -21,7 +21,6 @@ from doctor_rl.core.files import write_json
 from doctor_rl.core.provenance import code_version
 from doctor_rl.data.normalization import Normalization
 from doctor_rl.doctor.double_check import (
-    BatchedDoctorPolicy,
     DoubleCheckConfig,
 )
 from doctor_rl.envs import make_env
@@ -257,9 +256,7 @@ def _result(
         },
         "label": agent.dataset_record.get("label") or "",
         "method": agent.config.method,
-        "double_check": policy.config.to_dict()
-        if isinstance(policy, BatchedDoctorPolicy)
-        else None,
+        "double_check": policy.settings() if isinstance(policy, ReturnConditionedHistory) else None,
         "dataset": {k: agent.dataset_record.get(k) for k in ("spec", "source", "content_hash")},
         "checkpoint": str(agent.checkpoint),
         "config": agent.config.to_dict(),

@@ -5,6 +5,8 @@ token")."""
 
 from __future__ import annotations
 
+from typing import Any
+
 import numpy as np
 import torch
 
@@ -105,6 +107,11 @@ class ReturnConditionedHistory:
             torch.from_numpy(timesteps).to(device),
             p,
         )
+
+    def settings(self) -> dict[str, Any] | None:
+        """What an evaluation records of how this policy chooses (the double check's
+        config); None for a policy that acts on its return token alone."""
+        return None
 
     def act(self, observations: np.ndarray, active: np.ndarray | None = None) -> np.ndarray:
         """Actions (E, act_dim); ``active``: the environments still running (a policy may

@@ -1,10 +1,9 @@
-"""Offline training of Doctor (paper Eq. 6, D.1–D.2).
+"""Offline training of any registered method (Doctor: paper Eq. 6, D.1–D.2).
 
-``Trainer(config, run_dir).train()`` samples windows, masks them, minimises the
-joint loss with AdamW (transformer) and Adam (value head), keeps the EMA target,
-logs to ``metrics.csv`` (and TensorBoard if asked), checkpoints every
-``checkpoint_every`` steps and at the end, and resumes bit-identically on CPU.
-"""
+``Trainer(config, run_dir).train()`` samples windows (and masks, for a masked method),
+minimises the method's loss with its optimizers, logs to ``metrics.csv`` (and
+TensorBoard if asked), checkpoints every ``checkpoint_every`` steps and at the end,
+and resumes bit-identically on CPU."""
 
 from __future__ import annotations
 
@@ -16,7 +15,6 @@ from typing import Any
 
 import numpy as np
 import torch
-from torch import nn
 
 from doctor_rl.config import TrainConfig, config_differences
 from doctor_rl.core.checkpoint import (
@@ -35,10 +33,10 @@ from doctor_rl.data.dataset import EpisodeDataset
 from doctor_rl.data.normalization import Normalization
 from doctor_rl.data.sampler import Batch, WindowSampler
 from doctor_rl.doctor.model import sample_training_mask
-from doctor_rl.doctor.network import Doctor, value_calibration
 from doctor_rl.methods import get_method
+from doctor_rl.methods.base import Method, StepInputs
 
-METRICS = ("loss", "recon_return", "recon_state", "recon_action", "td", "q_mean")
+METRICS = ("loss",)  # what every method logs; each adds its own (Method.metrics)
 
 
 def learning_rate(config: TrainConfig, step: int) -> float:
@@ -49,14 +47,6 @@ def learning_rate(config: TrainConfig, step: int) -> float:
     progress = min((step - config.warmup_steps) / span, 1.0)
     floor = config.lr_floor
     return config.lr * (floor + (1 - floor) * 0.5 * (1 + math.cos(math.pi * progress)))
-
-
-def build_model(
-    config: TrainConfig, obs_dim: int, act_dim: int, context: int
-) -> tuple[nn.Module, nn.Module | None, dict[str, torch.optim.Optimizer]]:
-    """The method's network, its EMA target (or None) and its optimizers
-    (:meth:`doctor_rl.methods.Method.build`)."""
-    return get_method(config.method).build(config, obs_dim, act_dim, context)
 
 
 def batch_to_tensors(
@@ -120,7 +110,6 @@ class Trainer:
             dataset = load(config.dataset or config.task, task=config.task)
         self.dataset = dataset
         self.context = config.resolved_context()
-        self.expectile = config.resolved_expectile()
         self.normalization = normalization or Normalization.from_dataset(
             dataset, config.discount, config.state_std_floor, config.model.token_horizon
         )
@@ -134,8 +123,9 @@ class Trainer:
         )
         self.mask_rng = np.random.default_rng([config.seed, 1])
         self.method = get_method(config.method)
+        self.method.check_config(config)
         self.method.check_data(config, dataset)
-        self.model, self.target, self.optimizers = build_model(
+        self.model, self.target, self.optimizers = self.method.build(
             config, dataset.obs_dim, dataset.act_dim, self.context
         )
         self.model.to(self.device)
@@ -235,26 +225,30 @@ class Trainer:
         )
 
     # ------------------------------------------------------------------ one step
-    def draw(self) -> tuple[Batch, np.ndarray]:
-        """The next step's windows and visible tokens; a fresh trainer's n calls are steps 1…n."""
-        c = self.config
-        mask = sample_training_mask(self.mask_rng, self.context, c.mask_ratios, c.mask_mode_weights)
+    def draw(self) -> tuple[Batch, np.ndarray | None]:
+        """The next step's windows and visible tokens (None: a method without masks); a
+        fresh trainer's n calls are steps 1…n."""
+        c, rng, k = self.config, self.mask_rng, self.context
+        mask = (
+            sample_training_mask(rng, k, c.mask_ratios, c.mask_mode_weights)
+            if self.method.masked
+            else None
+        )
         return self.sampler.sample(c.batch_size), mask
 
     def train_step(self, lr: float | None = None) -> dict[str, float]:
         """One gradient step; ``lr``: the transformer's rate (default: the schedule's)."""
         config = self.config
         lr = learning_rate(config, self.step) if lr is None else lr
-        for group in self.optimizers["transformer"].param_groups:
+        for group in self.optimizers[self.method.scheduled].param_groups:
             group["lr"] = lr
         windows, mask = self.draw()
         batch = batch_to_tensors(windows, self.normalization, self.device)
-        visible = torch.from_numpy(mask).to(self.device)
+        visible = None if mask is None else torch.from_numpy(mask).to(self.device)
         self.model.train()
+        inputs = StepInputs(self.normalization, visible)
         with torch.autocast(self.device.type, dtype=torch.bfloat16, enabled=config.runtime.bf16):
-            losses = self.method.loss(
-                self.model, self.target, batch, visible, config, self.expectile, self.normalization
-            )
+            losses = self.method.loss(self.model, self.target, batch, config, inputs)
         for optimizer in self.optimizers.values():
             optimizer.zero_grad(set_to_none=True)
         logged = self.method.backward(losses, self.model)
@@ -281,11 +275,13 @@ class Trainer:
         stop = config.steps if until is None else min(until, config.steps)
         metrics_path = self.run_dir / "metrics.csv"
         new_file = not metrics_path.exists() or metrics_path.stat().st_size == 0
-        writer_file = metrics_path.open("a", newline="")
         logged = (*METRICS, *self.method.metrics)
-        writer = csv.DictWriter(
-            writer_file, fieldnames=["step", *logged, "lr", "steps_per_s", "wall_s"]
-        )
+        columns = ["step", *logged, "lr", "steps_per_s", "wall_s"]
+        if not new_file:  # a resumed run keeps its file's columns (older runs logged more)
+            with metrics_path.open(newline="") as f:
+                columns = next(csv.reader(f))
+        writer_file = metrics_path.open("a", newline="")
+        writer = csv.DictWriter(writer_file, fieldnames=columns, restval=0.0, extrasaction="ignore")
         if new_file:
             writer.writeheader()
         board = self._tensorboard()
@@ -313,9 +309,8 @@ class Trainer:
                         for key in logged:
                             board.add_scalar(f"train/{key}", last[key], self.step)
                     if bar is not None:
-                        bar.set_postfix(
-                            loss=f"{last['loss']:.4f}", td=f"{last['td']:.4f}", sps=f"{rate:.1f}"
-                        )
+                        shown = {k: f"{last[k]:.4f}" for k in ("loss", "td") if k in last}
+                        bar.set_postfix(**shown, sps=f"{rate:.1f}")
                 if bar is not None:
                     bar.update(1)
                 if self.step % config.runtime.checkpoint_every == 0 and self.step < stop:
@@ -343,11 +338,11 @@ class Trainer:
         return summary
 
     def value_check(self, windows: int = 2048) -> dict[str, float]:
-        """:func:`value_calibration` on ``windows`` windows drawn by a sampler of their
-        own (the training sampler's RNG is not touched, so resume stays exact)."""
-        if not self.method.value_head:
+        """The method's diagnostics (:meth:`Method.diagnostics`; Doctor: the value check)
+        on ``windows`` windows drawn by a sampler of their own (the training sampler's RNG
+        is not touched, so resume stays exact)."""
+        if type(self.method).diagnostics is Method.diagnostics:
             return {}
-        assert isinstance(self.model, Doctor)
         sampler = WindowSampler(
             self.dataset,
             self.context,
@@ -356,7 +351,7 @@ class Trainer:
         )
         batch = batch_to_tensors(sampler.sample(windows), self.normalization, self.device)
         self.model.eval()
-        return value_calibration(self.model, batch, self.normalization)
+        return self.method.diagnostics(self.model, batch, self.normalization)
 
     def _progress_bar(self) -> Any:
         if not self.progress:

@@ -162,7 +162,7 @@ def experiment_alignment(
     DoubleCheckConfig(mode=selection_mode(mode, offset), candidate_history=candidate_history)
     summary = run_alignment(
         task,
-        method_list,  # type: ignore[arg-type]
+        method_list,
         list(range(first_seed, first_seed + seeds)),
         Path(out or f"runs/alignment-{task}"),
         preset_name=preset_name,

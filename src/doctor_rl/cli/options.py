@@ -99,9 +99,9 @@ def _tasks() -> tuple[str, ...]:
 
 
 def _methods(command: str) -> tuple[str, ...]:
-    from doctor_rl.methods import ALL_METHODS, METHODS
+    from doctor_rl.methods import METHODS, all_methods
 
-    return ALL_METHODS if command == "benchmark_command" else tuple(METHODS)
+    return all_methods() if command == "benchmark_command" else tuple(METHODS)
 
 
 def _literal(name: str) -> Callable[[str], tuple[str, ...]]:

@@ -143,6 +143,9 @@ class BatchedDoctorPolicy(ReturnConditionedHistory):
     the environments whose episode has ended (no model work for them) and the others'
     actions are the ones they would get with every environment still running."""
 
+    def settings(self) -> dict[str, Any] | None:
+        return self.config.to_dict()
+
     def __init__(
         self,
         doctor: Doctor,

@@ -13,15 +13,24 @@ from torch import Tensor, nn
 from doctor_rl.config import TrainConfig
 from doctor_rl.data.normalization import Normalization
 from doctor_rl.doctor.double_check import BatchedDoctorPolicy, DoubleCheckConfig
-from doctor_rl.doctor.network import Doctor, ema_update, joint_loss
-from doctor_rl.methods.base import Method, Optimizers, with_value_head
+from doctor_rl.doctor.network import Doctor, ema_update, joint_loss, value_calibration
+from doctor_rl.methods.base import Method, Optimizers, StepInputs, with_value_head
 
 
 class DoctorMethod(Method):
     name: ClassVar[str] = "doctor"
     value_head: ClassVar[bool] = True
     double_check: ClassVar[bool] = True
-    metrics: ClassVar[tuple[str, ...]] = ("td_share_loss", "td_share_grad")
+    masked: ClassVar[bool] = True
+    metrics: ClassVar[tuple[str, ...]] = (
+        "recon_return",
+        "recon_state",
+        "recon_action",
+        "td",
+        "q_mean",
+        "td_share_loss",
+        "td_share_grad",
+    )
 
     def build(
         self, config: TrainConfig, obs_dim: int, act_dim: int, context: int
@@ -35,12 +44,13 @@ class DoctorMethod(Method):
         model: nn.Module,
         target: nn.Module | None,
         batch: dict[str, Tensor],
-        visible: Tensor,
         config: TrainConfig,
-        expectile: float,
-        normalization: Normalization,
+        step: StepInputs,
     ) -> dict[str, Tensor]:
         assert isinstance(model, Doctor) and isinstance(target, Doctor)
+        assert step.visible is not None  # a masked method: the trainer draws its masks
+        visible, normalization = step.visible, step.normalization
+        expectile = config.resolved_expectile()
         # The TD term of Eq. 6 trains the value head; without one (MTM) only the
         # reconstruction is left.
         if not self.value_head:
@@ -94,6 +104,16 @@ class DoctorMethod(Method):
                 p.grad = g if p.grad is None else p.grad.add_(g)
         return {"td_share_grad": td_norm / max(td_norm + recon_norm, 1e-30)}
 
+    def diagnostics(
+        self, model: nn.Module, batch: dict[str, Tensor], normalization: Normalization
+    ) -> dict[str, float]:
+        """The value check (:func:`doctor_rl.doctor.network.value_calibration`); MTM's
+        value head is never trained, so it has none."""
+        if not self.value_head:
+            return {}
+        assert isinstance(model, Doctor)
+        return value_calibration(model, batch, normalization)
+
     def after_step(self, model: nn.Module, target: nn.Module | None, config: TrainConfig) -> None:
         """The EMA update of the target the value head bootstraps from (MTM: none, its
         target is never read)."""
@@ -134,4 +154,4 @@ class MTMMethod(DoctorMethod):
 
     name: ClassVar[str] = "mtm"
     value_head: ClassVar[bool] = False
-    metrics: ClassVar[tuple[str, ...]] = ()
+    metrics: ClassVar[tuple[str, ...]] = ("recon_return", "recon_state", "recon_action")

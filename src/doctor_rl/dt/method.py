@@ -12,11 +12,12 @@ from doctor_rl.data.normalization import Normalization
 from doctor_rl.doctor.method import DoctorMethod
 from doctor_rl.dt.check import CheckedDT, dt_check_loss
 from doctor_rl.dt.model import BatchedDTPolicy, DecisionTransformer, dt_loss
-from doctor_rl.methods.base import Method, Optimizers, adamw, with_value_head
+from doctor_rl.methods.base import Method, Optimizers, StepInputs, adamw, with_value_head
 
 
 class DTMethod(Method):
     name: ClassVar[str] = "dt"
+    metrics: ClassVar[tuple[str, ...]] = ("recon_action",)
 
     def preset(self, name: str, task: str) -> TrainConfig:
         """At ``paper``: Decision Transformer's own defaults (Chen et al. 2021: width 128,
@@ -27,7 +28,7 @@ class DTMethod(Method):
             return super().preset(name, task)
         return TrainConfig(
             task=task,
-            method=self.name,  # type: ignore[arg-type]
+            method=self.name,
             context=20,
             batch_size=64,
             steps=100_000,
@@ -49,10 +50,8 @@ class DTMethod(Method):
         model: nn.Module,
         target: nn.Module | None,
         batch: dict[str, Tensor],
-        visible: Tensor,
         config: TrainConfig,
-        expectile: float,
-        normalization: Normalization,
+        step: StepInputs,
     ) -> dict[str, Tensor]:
         assert isinstance(model, DecisionTransformer)
         return dt_loss(model, batch)
@@ -78,6 +77,7 @@ class DTCheckMethod(DTMethod):
     name: ClassVar[str] = "dt_check"
     value_head: ClassVar[bool] = True
     double_check: ClassVar[bool] = True
+    metrics: ClassVar[tuple[str, ...]] = ("recon_action", "td", "q_mean")
 
     def build(
         self, config: TrainConfig, obs_dim: int, act_dim: int, context: int
@@ -91,15 +91,14 @@ class DTCheckMethod(DTMethod):
         model: nn.Module,
         target: nn.Module | None,
         batch: dict[str, Tensor],
-        visible: Tensor,
         config: TrainConfig,
-        expectile: float,
-        normalization: Normalization,
+        step: StepInputs,
     ) -> dict[str, Tensor]:
         assert isinstance(model, CheckedDT) and isinstance(target, CheckedDT)
-        unit = normalization.td_loss_unit(config.td_normalization)
-        return dt_check_loss(model, target, batch, config, expectile, unit)
+        unit = step.normalization.td_loss_unit(config.td_normalization)
+        return dt_check_loss(model, target, batch, config, config.resolved_expectile(), unit)
 
-    # CheckedDT is a Doctor: its EMA update and its double-check policy are Doctor's.
+    # CheckedDT is a Doctor: its EMA update, value check and double-check policy are Doctor's.
     after_step = DoctorMethod.after_step
+    diagnostics = DoctorMethod.diagnostics
     policy = DoctorMethod.policy  # type: ignore[assignment]

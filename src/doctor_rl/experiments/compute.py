@@ -75,7 +75,7 @@ def _timed(fn: Any, repeats: int, warmup: int) -> dict[str, float]:
 def method_config(preset_name: str, task: str, method: str) -> TrainConfig:
     """The preset's Doctor config, with ``method`` (DT keeps Doctor's sizes)."""
     config = preset(preset_name, task=task, method="doctor")
-    return dataclasses.replace(config, method=method)  # type: ignore[arg-type]
+    return dataclasses.replace(config, method=method)
 
 
 def run_compute(

@@ -2,8 +2,9 @@
 each (``doctor``, ``mtm``, ``dt``), which builds, trains, presets and acts. ``EXTERNAL``:
 the baselines another library trains (d3rlpy's ``iql``, ``cql``, ``td3bc``, ``bc``, in
 their own environment through :mod:`doctor_rl.external.d3rlpy_adapter`), which the
-benchmark runs beside them under the same protocol. ``ALL_METHODS``: both, in the
-order tables show them."""
+benchmark runs beside them under the same protocol. :func:`all_methods`: both, in the
+order tables show them. A new method is a :class:`Method` subclass in its own package
+and one :func:`register_method` call."""
 
 from __future__ import annotations
 
@@ -19,14 +20,31 @@ METHODS: dict[str, Method] = {
     m.name: m for m in (DoctorMethod(), MTMMethod(), DTMethod(), DTCheckMethod())
 }
 EXTERNAL: dict[str, str] = {name: m.library for name, m in D3RLPY.items()}  # name → library
-ALL_METHODS: tuple[str, ...] = (*METHODS, *EXTERNAL)
+
+
+def register_method(method: Method) -> Method:
+    """Register ``method`` under its ``name``: the config, the CLI's ``--method``
+    choices, the trainer, the agent and the experiments then know it. A name taken
+    already (ours or another library's) is refused."""
+    if method.name in METHODS or method.name in EXTERNAL:
+        raise ValueError(f"method {method.name!r} is registered already")
+    METHODS[method.name] = method
+    return method
+
+
+def all_methods() -> tuple[str, ...]:
+    """Every registered method, ours then the other libraries', in table order."""
+    return (*METHODS, *EXTERNAL)
+
+
+ALL_METHODS: tuple[str, ...] = all_methods()  # the built-in ones (the import-time registry)
 
 
 def is_external(name: str) -> bool:
     """Whether ``name`` is trained by another library (and which is in ``EXTERNAL``);
     a ValueError naming every method for a name that is neither."""
-    if name not in ALL_METHODS:
-        raise ValueError(f"method must be one of {', '.join(ALL_METHODS)}, got {name!r}")
+    if name not in all_methods():
+        raise ValueError(f"method must be one of {', '.join(all_methods())}, got {name!r}")
     return name in EXTERNAL
 
 
@@ -60,7 +78,9 @@ __all__ = [
     "DoctorMethod",
     "MTMMethod",
     "Method",
+    "all_methods",
     "get_method",
     "is_external",
     "preset",
+    "register_method",
 ]

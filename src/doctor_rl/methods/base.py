@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import copy
 from abc import ABC, abstractmethod
+from dataclasses import dataclass
 from typing import Any, ClassVar
 
 import numpy as np
@@ -19,6 +20,35 @@ from doctor_rl.doctor.value import check_value_targets
 from doctor_rl.history import ReturnConditionedHistory
 
 Optimizers = dict[str, torch.optim.Optimizer]
+
+# The config fields only a method with a value head uses, and those only a masked model
+# uses ("experimental." fields are TrainConfig.experimental's). A method that uses neither
+# refuses them when they are set to anything but their default (Method.check_config).
+VALUE_FIELDS = (
+    "value_lr",
+    "value_weight_decay",
+    "expectile",
+    "td_normalization",
+    "td_weight",
+    "target_ema",
+    "experimental.value_design",
+    "experimental.value_end",
+    "experimental.value_mc_floor",
+    "experimental.td_steps",
+    "experimental.order_weight",
+    "experimental.order_noise",
+)
+MASK_FIELDS = ("mask_ratios", "mask_mode_weights", "recon_weights", "experimental.recon_loss")
+
+
+@dataclass(frozen=True)
+class StepInputs:
+    """What one training step gives a method's loss besides its batch: the run's
+    normalisation and, for a masked method (``Method.masked``), the visible tokens of
+    the step's mask (None otherwise)."""
+
+    normalization: Normalization
+    visible: Tensor | None = None
 
 
 def fused(config: TrainConfig) -> bool:
@@ -67,14 +97,19 @@ class Method(ABC):
     # Acts through the double check (BatchedDoctorPolicy; N = 1 without a value head), so
     # its evaluations record a DoubleCheckConfig.
     double_check: ClassVar[bool] = False
-    # What this method logs per step beyond the shared ``METRICS`` of doctor_rl.train
-    # (the keys of :meth:`loss` or :meth:`backward`), as metrics.csv columns.
+    # The optimizer (by its name in :meth:`build`) whose rate follows the warmup-cosine
+    # schedule; the others keep their own (Doctor's value head: value_lr).
+    scheduled: ClassVar[str] = "transformer"
+    # Trained on MTM's masked views: the trainer draws a mask per step for it.
+    masked: ClassVar[bool] = False
+    # What this method logs per step beside ``loss`` (keys of :meth:`loss` or
+    # :meth:`backward`), as metrics.csv columns.
     metrics: ClassVar[tuple[str, ...]] = ()
 
     def preset(self, name: str, task: str) -> TrainConfig:
         """This method's config for preset ``name`` (``paper``, ``cpu``, ``tiny``) on
         ``task``: the shared sizes and budgets unless the method has its own."""
-        return shared_preset(name, task, self.name)  # type: ignore[arg-type]
+        return shared_preset(name, task, self.name)
 
     @abstractmethod
     def build(
@@ -89,17 +124,40 @@ class Method(ABC):
         model: nn.Module,
         target: nn.Module | None,
         batch: dict[str, Tensor],
-        visible: Tensor,
         config: TrainConfig,
-        expectile: float,
-        normalization: Normalization,
+        step: StepInputs,
     ) -> dict[str, Tensor]:
-        """The losses of one batch; ``"loss"`` is minimised, the others are logged
-        (``METRICS`` of :mod:`doctor_rl.train`). ``normalization``: the run's statistics."""
+        """The losses of one batch; ``"loss"`` is minimised, the keys of ``metrics`` are
+        logged."""
 
     def backward(self, losses: dict[str, Tensor], model: nn.Module) -> dict[str, float]:
         """The gradients of one step's ``losses`` into ``.grad``, and what to log of them."""
         losses["loss"].backward()  # type: ignore[no-untyped-call]
+        return {}
+
+    def check_config(self, config: TrainConfig) -> None:
+        """Refuse fields of ``config`` this method does not use, set to anything but their
+        default (they would be ignored in silence), naming them."""
+        unused = (() if self.value_head else VALUE_FIELDS) + (() if self.masked else MASK_FIELDS)
+        default = type(config)(task=config.task, method=config.method)
+        set_here = [name for name in unused if _field(config, name) != _field(default, name)]
+        if set_here:
+            given = ", ".join(f"{name} = {_field(config, name)!r}" for name in set_here)
+            lacks = [
+                w
+                for w, has in (("value head", self.value_head), ("masked views", self.masked))
+                if not has
+            ]
+            raise ValueError(
+                f"method {self.name!r} has no {' and no '.join(lacks)}, so it does not use "
+                f"{given}; leave {'it' if len(set_here) == 1 else 'them'} at the default"
+            )
+
+    def diagnostics(
+        self, model: nn.Module, batch: dict[str, Tensor], normalization: Normalization
+    ) -> dict[str, float]:
+        """What the run's summary records about the trained model on held-out windows
+        (Doctor: its value check, ``value_check`` in train_summary.json); none by default."""
         return {}
 
     def check_data(self, config: TrainConfig, dataset: Any) -> None:
@@ -124,3 +182,11 @@ class Method(ABC):
         seed: int,
     ) -> ReturnConditionedHistory:
         """The policy for E environments asking for ``target_returns``."""
+
+
+def _field(config: TrainConfig, name: str) -> Any:
+    """A config field by its dotted name (``experimental.td_steps``)."""
+    node: Any = config
+    for part in name.split("."):
+        node = getattr(node, part)
+    return node
