@@ -32,6 +32,7 @@ LAYERS: list[tuple[str, set[str]]] = [
         "model",
         {
             "doctor_rl.config",
+            "doctor_rl.experimental_config",
             "doctor_rl.core.runtime_config",
             "doctor_rl.doctor.model",
             "doctor_rl.doctor.value",
