@@ -248,3 +248,15 @@ def test_a_method_refuses_fields_it_does_not_use(
     with pytest.raises(ValueError, match=re.escape(named)):
         Trainer(config, tmp_path / method, dataset=tiny_maze, progress=False)
     Trainer(preset("tiny", method="doctor", **override), tmp_path / "d", dataset=tiny_maze)
+
+
+def test_doctor_rl_methods_lists_the_registry() -> None:
+    from typer.testing import CliRunner
+
+    from doctor_rl.cli import app
+
+    result = CliRunner().invoke(app, ["methods"])
+    assert result.exit_code == 0
+    names = [line.split()[0] for line in result.output.splitlines()]
+    assert names == ["doctor", "mtm", "dt", "dt_check", "iql", "cql", "td3bc", "bc"]
+    assert "dt_check   doctor-rl  value head" in result.output

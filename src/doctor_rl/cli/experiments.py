@@ -28,7 +28,9 @@ from doctor_rl.cli._common import (
 @_clean_errors
 def experiment_alignment(
     task: Annotated[str, typer.Option(help="Task name.")] = "maze2d-umaze",
-    methods: Annotated[str, typer.Option(help="Comma-separated: doctor,dt,mtm.")] = "doctor,dt,mtm",
+    methods: Annotated[
+        str, typer.Option(help="Comma-separated registered methods (`doctor-rl methods`).")
+    ] = "doctor,dt,mtm",
     seeds: Annotated[int, typer.Option(help="How many seeds per method.")] = 3,
     first_seed: Annotated[
         int, typer.Option(help="The first seed: runs seeds F..F+S-1 (merge with alignment-merge).")

@@ -26,7 +26,7 @@ from doctor_rl.cli._common import (
 def benchmark_command(
     tasks: Annotated[str, typer.Option(help="Comma-separated task names.")] = "maze2d-umaze",
     methods: Annotated[
-        str, typer.Option(help="Comma-separated: doctor,mtm,dt,iql,cql,td3bc,bc.")
+        str, typer.Option(help="Comma-separated registered methods (`doctor-rl methods`).")
     ] = "doctor,mtm,dt",
     seeds: Annotated[int, typer.Option(help="Seeds 0..S-1 per (task, method).")] = 3,
     preset_name: Annotated[str, typer.Option("--preset")] = "cpu",
@@ -143,3 +143,19 @@ def list_tasks() -> None:
             f"{name:<26} {task.env_id:<24} T={task.max_episode_steps:<5} "
             f"ref[{task.default_reference}] {ref.min_score:.2f} .. {ref.max_score:.2f}"
         )
+
+
+@app.command("methods")
+def list_methods() -> None:
+    """The method registry: what each one trains on and has, and who trains it."""
+    from doctor_rl.methods import EXTERNAL, METHODS
+
+    for name, method in METHODS.items():
+        has = [
+            w
+            for w, on in (("masked views", method.masked), ("value head", method.value_head))
+            if on
+        ]
+        typer.echo(f"{name:<10} doctor-rl  {', '.join(has) or '—'}")
+    for name, library in EXTERNAL.items():
+        typer.echo(f"{name:<10} {library}")

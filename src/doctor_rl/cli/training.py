@@ -43,7 +43,12 @@ def train(
     preset_name: Annotated[
         str | None, typer.Option("--preset", help="paper, cpu or tiny [default: cpu].")
     ] = None,
-    method: Annotated[str | None, typer.Option(help="doctor, mtm or dt [default: doctor].")] = None,
+    method: Annotated[
+        str | None,
+        typer.Option(
+            help="A registered method (`doctor-rl methods` lists them) [default: doctor]."
+        ),
+    ] = None,
     seed: Annotated[
         int | None,
         typer.Option(help="Seed of sampling, masks, initialisation, dropout [default: 0]."),
