@@ -14,6 +14,7 @@ import doctor_rl
 from doctor_rl.agent import Agent
 from doctor_rl.cli import app
 from doctor_rl.data.dataset import EpisodeDataset
+from doctor_rl.data.return_token import ReturnToken
 from doctor_rl.doctor.double_check import (
     BatchedDoctorPolicy,
     DoubleCheckConfig,
@@ -133,8 +134,9 @@ def test_candidate_windows_current_and_shifted(gamma: float) -> None:
     history[:, 0] = rewards[:, 0] + gamma * history[:, 1]
     returns = torch.tensor(history / scale, dtype=torch.float32)
     candidates = target[:, None] + np.array([[-3.0, 0.0, 5.0], [1.0, 2.0, -4.0]])
-    current = candidate_return_windows(returns, candidates, target, p, scale, gamma, "current")
-    shifted = candidate_return_windows(returns, candidates, target, p, scale, gamma, "shifted")
+    token = ReturnToken(scale)
+    current = candidate_return_windows(returns, candidates, target, p, token, gamma, "current")
+    shifted = candidate_return_windows(returns, candidates, target, p, token, gamma, "shifted")
     assert current.shape == shifted.shape == (6, k)
     for out in (current, shifted):
         np.testing.assert_allclose(out[:, p].numpy() * scale, candidates.reshape(-1), rtol=1e-6)
@@ -145,7 +147,7 @@ def test_candidate_windows_current_and_shifted(gamma: float) -> None:
     for j in range(p):  # the same rewards link consecutive return tokens
         np.testing.assert_allclose(tokens[:, j], steps[:, j] + gamma * tokens[:, j + 1], rtol=1e-5)
     with pytest.raises(ValueError, match="candidate_history"):
-        candidate_return_windows(returns, candidates, target, p, scale, gamma, "all")
+        candidate_return_windows(returns, candidates, target, p, token, gamma, "all")
 
 
 def test_shifted_candidates_change_q_only_past_the_first_step(agent: Agent) -> None:

@@ -1,4 +1,4 @@
-"""A trained Doctor, loaded from its run folder: ``doctor_rl.load(path)``."""
+"""A trained run of any method, loaded from its run folder: ``doctor_rl.load(path)``."""
 
 from __future__ import annotations
 
@@ -15,11 +15,8 @@ from doctor_rl.core.devices import torch_device
 from doctor_rl.core.records import RecordError
 from doctor_rl.core.run_folder import check_run_task, read_dataset_record
 from doctor_rl.data.normalization import Normalization
-from doctor_rl.doctor.double_check import (
-    DoctorPolicy,
-    DoubleCheckConfig,
-)
-from doctor_rl.history import ReturnConditionedHistory
+from doctor_rl.doctor.double_check import DoubleCheckConfig
+from doctor_rl.history import Policy, ReturnConditionedHistory
 from doctor_rl.methods import get_method
 from doctor_rl.tasks import Task, get_task
 
@@ -113,12 +110,20 @@ class Agent:
         target_score: float | None = None,
         seed: int = 0,
         **double_check: Any,
-    ) -> DoctorPolicy:
-        """A single-environment policy aiming at ``target_return`` (or a normalised
-        ``target_score``); keyword arguments set :class:`DoubleCheckConfig` fields."""
+    ) -> Policy:
+        """A single-environment policy of this run's method aiming at ``target_return``
+        (return units) or a normalised ``target_score``; keyword arguments set
+        :class:`DoubleCheckConfig` fields, for a method with a value head to choose by
+        (given to another, they are refused: it would ignore them)."""
+        method = get_method(self.config.method)
+        if double_check and not method.value_head:
+            raise ValueError(
+                f"method {method.name!r} has no value head to double-check with, so it does "
+                f"not use {', '.join(sorted(double_check))}; ask for the target alone"
+            )
         config = replace(DoubleCheckConfig(), **double_check)
         target = self.resolve_target(target_return, target_score)
-        return DoctorPolicy(self.batched_policy(np.array([target]), config, seed))
+        return Policy(self.batched_policy(np.array([target]), config, seed))
 
 
 def load(path: str | Path, device: str = "cpu") -> Agent:

@@ -10,21 +10,15 @@ from typing import Any
 import numpy as np
 import torch
 
-from doctor_rl.data.normalization import Normalization, token_factor
+from doctor_rl.data.normalization import Normalization
 
 
 def return_token_bounds(
     normalization: Normalization, target_returns: np.ndarray
 ) -> tuple[np.ndarray, np.ndarray] | None:
     """Per environment, the range the return token is kept in (return units):
-    ``[min, max(max, R_0)]`` of the training data's tokens (the return-to-go, or the
-    average token, which at t = 0 is ``R_0`` too), so a beyond-support
-    target stays as asked; None for a run that did not record the range (before 0.2)."""
-    low, high = normalization.return_token_min, normalization.return_token_max
-    if low is None or high is None:
-        return None
-    targets = np.asarray(target_returns, dtype=np.float64)
-    return np.full(targets.shape, low), np.maximum(targets, high)
+    :meth:`doctor_rl.data.return_token.ReturnToken.bounds`."""
+    return normalization.token.bounds(target_returns)
 
 
 class ReturnConditionedHistory:
@@ -51,6 +45,7 @@ class ReturnConditionedHistory:
     ):
         self.obs_dim, self.act_dim, self.context = obs_dim, act_dim, context
         self.norm = normalization
+        self.token = normalization.token
         self.discount = discount
         self.num_envs = int(np.asarray(target_returns).shape[0])
         self.initial_targets = np.asarray(target_returns, dtype=np.float64).copy()
@@ -94,7 +89,7 @@ class ReturnConditionedHistory:
         states[:, : p + 1] = np.stack(self.states[-(p + 1) :], axis=1)
         if p:
             actions[:, :p] = np.stack(self.actions[-p:], axis=1)
-        returns[:, : p + 1] = np.stack(self.targets[-(p + 1) :], axis=1) / self.norm.return_scale
+        returns[:, : p + 1] = self.token.scaled(np.stack(self.targets[-(p + 1) :], axis=1))
         timesteps = np.zeros((e, k), dtype=np.int64)
         timesteps[:, : p + 1] = self._fed_timesteps(np.arange(first, self.t + 1))
         valid = torch.zeros(e, k, 1)
@@ -124,8 +119,7 @@ class ReturnConditionedHistory:
         if self.token_bounds is not None:
             # The bound is on the token as the model is fed it, at the timestep the
             # window will give this target (the return-to-go itself, or the average token).
-            factor = token_factor(self._fed_timesteps(self.t + 1), self.norm.return_token_horizon)
-            updated = np.clip(updated * factor, *self.token_bounds) / factor
+            updated = self.token.clip(updated, self._fed_timesteps(self.t + 1), self.token_bounds)
         self.targets.append(updated)
         self.t += 1
         keep = self.context  # only the last K steps are ever looked at
@@ -135,3 +129,34 @@ class ReturnConditionedHistory:
                 self.actions[-keep:],
                 self.targets[-keep - 1 :],
             )
+
+
+class Policy:
+    """One environment, for every method: ``policy.act(obs)`` → action,
+    ``policy.observe(reward)`` after the step (the skill dial: the target return is set
+    when the policy is made, ``Agent.policy(target_return=…)``)."""
+
+    def __init__(self, batched: ReturnConditionedHistory):
+        self._batched = batched
+
+    def reset(self) -> None:
+        self._batched.reset()
+
+    def act(self, observation: np.ndarray) -> np.ndarray:
+        action: np.ndarray = self._batched.act(np.asarray(observation)[None])[0]
+        return action
+
+    def observe(self, reward: float) -> None:
+        self._batched.observe(np.array([reward]))
+
+    @property
+    def target_return(self) -> float:
+        """The return still asked for (return units)."""
+        return float(self._batched.current_targets[0])
+
+    @property
+    def last_value(self) -> float | None:
+        """q of the last action taken (return units); None for a method that acts on its
+        return token alone (no value computed)."""
+        value = float(self._batched.last_q[0])
+        return None if self._batched.settings() is None or not np.isfinite(value) else value

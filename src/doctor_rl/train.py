@@ -55,6 +55,7 @@ def batch_to_tensors(
     # To a GPU from page-locked memory: the copy runs asynchronously (from pageable
     # memory it is staged and synchronous). On the CPU the arrays are used in place.
     pinned = torch.device(device).type == "cuda"
+    token = norm.token
 
     def tensor(key: str) -> torch.Tensor:
         host = torch.from_numpy(batch[key])
@@ -67,19 +68,19 @@ def batch_to_tensors(
         return {
             f"{prefix}states": norm.states(tensor(f"{prefix}observations")) * mask.unsqueeze(-1),
             f"{prefix}actions": tensor(f"{prefix}actions"),
-            f"{prefix}returns_to_go": tensor(f"{prefix}returns_to_go") / norm.return_scale,
+            f"{prefix}returns_to_go": token.scaled(tensor(f"{prefix}returns_to_go")),
             f"{prefix}timesteps": tensor(f"{prefix}timesteps"),
             f"{prefix}mask": mask,
         }
 
     tensors = steps("") | {
-        "rewards": tensor("rewards") / norm.return_scale,
+        "rewards": token.scaled(tensor("rewards")),
         "terminations": tensor("terminations"),
         "episode_ends": tensor("episode_ends"),
     }
     if "next_mask" in batch:
         tensors |= steps("next_") | {
-            "ahead_rewards": tensor("ahead_rewards") / norm.return_scale,
+            "ahead_rewards": token.scaled(tensor("ahead_rewards")),
             "ahead_terminations": tensor("ahead_terminations"),
             "ahead_episode_ends": tensor("ahead_episode_ends"),
         }

@@ -154,26 +154,30 @@ def train(
 def eval_command(
     run: Annotated[str, typer.Argument(help="Run folder (or one checkpoint folder).")],
     target_return: Annotated[
-        float | None, typer.Option(help="Desired return (token units).")
+        float | None,
+        typer.Option(help="Desired return, in return units (what the environment pays)."),
     ] = None,
     target_score: Annotated[
         float | None, typer.Option(help="Desired normalised score instead.")
     ] = None,
     episodes: Annotated[int, typer.Option(help="Episodes, run in parallel.")] = 10,
     seed: Annotated[int, typer.Option(help="Episode i is seeded seed + i.")] = 0,
-    num_candidates: Annotated[int, typer.Option(help="N of the double check (1: off).")] = 300,
+    num_candidates: Annotated[
+        int | None, typer.Option(help="N of the double check (1: off) [default: 300].")
+    ] = None,
     mode: Annotated[
-        str,
+        str | None,
         typer.Option(
             help="alignment (argmin |q − R|), max (argmax q), random (uniform: a control) or "
-            "offset (the candidate asked for closest to R + --offset: a control)."
+            "offset (the candidate asked for closest to R + --offset: a control) "
+            "[default: alignment]."
         ),
-    ] = "alignment",
+    ] = None,
     offset: Annotated[
         float, typer.Option(help="With --mode offset: c in R + c, in return units.")
     ] = 0.0,
     return_window: Annotated[
-        float | None, typer.Option(help="δ; default 5% of the data's max return.")
+        float | None, typer.Option(help="δ in return units; default 50% of the data's max return.")
     ] = None,
     out: Annotated[
         str | None, typer.Option(help="Result JSON path; default RUN/eval/….json.")
@@ -188,9 +192,28 @@ def eval_command(
     from doctor_rl.evaluate import evaluate
     from doctor_rl.experiments.controls import selection_mode
 
-    if mode not in EVAL_MODES:
+    if mode is not None and mode not in EVAL_MODES:
         raise ValueError(f"--mode must be one of {', '.join(EVAL_MODES)}, got {mode!r}")
     agent = load(run, device=device)
+    from doctor_rl.methods import get_method
+
+    given = [
+        name
+        for name, value in (
+            ("--num-candidates", num_candidates),
+            ("--mode", mode),
+            ("--offset", offset or None),
+            ("--return-window", return_window),
+        )
+        if value is not None
+    ]
+    if given and not get_method(agent.config.method).value_head:
+        raise ValueError(
+            f"{run} is a {agent.config.method} run: it has no value head to double-check "
+            f"with, so it does not use {', '.join(given)}"
+        )
+    num_candidates = 300 if num_candidates is None else num_candidates
+    mode = mode or "alignment"
     target = agent.resolve_target(target_return, target_score)
     check = DoubleCheckConfig(
         num_candidates=num_candidates,

@@ -7,7 +7,7 @@ from __future__ import annotations
 import math
 from dataclasses import asdict, dataclass
 from pathlib import Path
-from typing import TYPE_CHECKING, Any, TypeVar
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -18,23 +18,11 @@ from doctor_rl.core.records import (
     read_json_object,
     require_real,
 )
+from doctor_rl.data.return_token import ReturnToken
+from doctor_rl.data.return_token import token_factor as token_factor
 
 if TYPE_CHECKING:
     from torch import Tensor
-
-_Steps = TypeVar("_Steps", np.ndarray, "Tensor")
-
-
-def token_factor(timesteps: _Steps, horizon: int | None) -> _Steps | float:
-    """What the return-to-go ``R_t`` is multiplied by to give the return token fed at
-    timestep ``t``: 1 for DT's token (``horizon`` None), ``H / (H − t)`` for the average
-    token (``t`` clipped to ``[0, H − 1]``): the return still to come spread over the
-    ``H − t`` steps left of an H-step horizon, the average reward-to-go of MTM and of
-    the paper's released code, times H so that at t = 0 it is ``R_0`` itself. A policy
-    that keeps the pace of its target sees a constant token (docs/method.md)."""
-    if horizon is None:
-        return 1.0
-    return horizon / (horizon - timesteps.clip(0, horizon - 1))
 
 
 @dataclass(frozen=True)
@@ -73,9 +61,8 @@ class Normalization:
     ) -> Normalization:
         returns = dataset.episode_returns(discount)
         scale = float(max(np.abs(returns).max(), 1e-6))
-        tokens = dataset.returns_to_go(discount)
-        if token_horizon is not None:
-            tokens = tokens * token_factor(dataset.timesteps, token_horizon)
+        unit = ReturnToken(scale, token_horizon)
+        tokens = unit.fed(dataset.returns_to_go(discount), dataset.timesteps)
         return cls(
             state_mean=[float(v) for v in dataset.observations.mean(axis=0)],
             state_std=[float(v) for v in np.maximum(dataset.observations.std(axis=0), std_floor)],
@@ -87,8 +74,18 @@ class Normalization:
             return_token_min=float(tokens.min()),
             return_token_max=float(tokens.max()),
             return_token_horizon=token_horizon,
-            reward_mean_square=float(np.mean(np.square(dataset.rewards / scale))),
-            return_variance=float(np.var(dataset.returns_to_go(discount) / scale)),
+            reward_mean_square=float(np.mean(np.square(unit.scaled(dataset.rewards)))),
+            return_variance=float(np.var(unit.scaled(dataset.returns_to_go(discount)))),
+        )
+
+    @property
+    def token(self) -> ReturnToken:
+        """This run's return token (:mod:`doctor_rl.data.return_token`)."""
+        return ReturnToken(
+            self.return_scale,
+            self.return_token_horizon,
+            self.return_token_min,
+            self.return_token_max,
         )
 
     def td_loss_unit(self, normalization: str) -> float:

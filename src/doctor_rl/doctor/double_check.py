@@ -30,6 +30,7 @@ import numpy as np
 import torch
 
 from doctor_rl.data.normalization import Normalization
+from doctor_rl.data.return_token import ReturnToken
 from doctor_rl.doctor.model import inference_view
 from doctor_rl.doctor.network import Doctor
 from doctor_rl.doctor.selection import (
@@ -44,7 +45,6 @@ from doctor_rl.history import ReturnConditionedHistory
 
 __all__ = [
     "BatchedDoctorPolicy",
-    "DoctorPolicy",
     "DoubleCheckConfig",
     "boltzmann_choice",
     "candidate_return_windows",
@@ -121,7 +121,7 @@ def candidate_return_windows(
     candidates: np.ndarray,
     target: np.ndarray,
     p: int,
-    return_scale: float,
+    token: ReturnToken,
     discount: float,
     history: str = "current",
 ) -> torch.Tensor:
@@ -131,7 +131,7 @@ def candidate_return_windows(
     ``returns`` (E, K) is the normalised window of the history, ``candidates`` (E, N)
     the candidate returns, ``target`` (E,) the current target; rows come out
     environment-major, (E·N, K)."""
-    return candidate_windows(history)(returns, candidates, target, p, return_scale, discount)
+    return candidate_windows(history)(returns, candidates, target, p, token, discount)
 
 
 class BatchedDoctorPolicy(ReturnConditionedHistory):
@@ -207,7 +207,7 @@ class BatchedDoctorPolicy(ReturnConditionedHistory):
             candidates,
             target,
             p,
-            self.norm.return_scale,
+            self.token,
             self.discount,
             self.config.candidate_history,
         )
@@ -234,8 +234,7 @@ class BatchedDoctorPolicy(ReturnConditionedHistory):
                     candidate_actions,
                     recon_state_latents=recon["state_latents"],
                 ).float()
-            q = q_normed.view(rows.size, n).cpu().numpy().astype(np.float64)
-            q *= self.norm.return_scale
+            q = self.token.unscaled(q_normed.view(rows.size, n).cpu().numpy().astype(np.float64))
             chosen = self._choose(rows, q, candidates, target)
         all_actions = candidate_actions.view(rows.size, n, -1).cpu().numpy()
         picked[rows] = all_actions[np.arange(rows.size), chosen]
@@ -256,7 +255,7 @@ class BatchedDoctorPolicy(ReturnConditionedHistory):
             target=target,
             rngs=[self.rngs[i] for i in rows],
             beta=self.config.beta,
-            return_scale=self.norm.return_scale,
+            token=self.token,
             argument=argument,
         )
         chosen: np.ndarray = rule(choice)
@@ -288,29 +287,3 @@ class BatchedDoctorPolicy(ReturnConditionedHistory):
         self.last_candidates["q"] = full(q, np.nan)
         self.last_candidates["actions"] = full(all_actions, np.nan)
         assert self.last_candidates["q"].shape == (e, n)
-
-
-class DoctorPolicy:
-    """One environment: ``policy.act(obs)`` → action, ``policy.observe(reward)`` after
-    the step (the skill dial: the target return is set when the policy is made)."""
-
-    def __init__(self, batched: ReturnConditionedHistory):
-        self._batched = batched
-
-    def reset(self) -> None:
-        self._batched.reset()
-
-    def act(self, observation: np.ndarray) -> np.ndarray:
-        action: np.ndarray = self._batched.act(np.asarray(observation)[None])[0]
-        return action
-
-    def observe(self, reward: float) -> None:
-        self._batched.observe(np.array([reward]))
-
-    @property
-    def target_return(self) -> float:
-        return float(self._batched.current_targets[0])
-
-    @property
-    def last_value(self) -> float:
-        return float(self._batched.last_q[0])

@@ -27,7 +27,7 @@ import torch.nn.functional as F
 from torch import Tensor, nn
 
 from doctor_rl.config import ModelConfig
-from doctor_rl.data.normalization import token_factor
+from doctor_rl.data.return_token import fed_tokens
 
 RETURN, STATE, ACTION = 0, 1, 2
 NUM_MODALITIES = 3
@@ -57,10 +57,9 @@ def transformer_blocks(config: ModelConfig, layers: int) -> nn.TransformerEncode
 def fed_return_tokens(returns: Tensor, timesteps: Tensor, config: ModelConfig) -> Tensor:
     """The return tokens a model embeds (and reconstructs) from the return-to-go
     ``returns`` (B, K) at ``timesteps``: themselves, or the average token of
-    ``config.return_token = "average"`` (:func:`token_factor`, H = ``max_timestep``)."""
-    if config.token_horizon is None:
-        return returns
-    return returns * token_factor(timesteps, config.token_horizon)
+    ``config.return_token = "average"`` (H = ``max_timestep``;
+    :mod:`doctor_rl.data.return_token`)."""
+    return fed_tokens(returns, timesteps, config.token_horizon)
 
 
 def run_blocks(blocks: nn.TransformerEncoder, x: Tensor, causal: bool = False) -> Tensor:

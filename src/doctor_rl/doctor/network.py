@@ -287,8 +287,9 @@ def value_calibration(
     latents = doctor.value_inputs(None, batch["states"], batch["actions"], batch["timesteps"])
     q = doctor.value_head.q(latents, batch["actions"]).float()
     valid = batch["mask"]
-    q_values = (q[valid] * norm.return_scale).cpu().numpy().astype(np.float64)
-    returns = (batch["returns_to_go"][valid] * norm.return_scale).cpu().numpy().astype(np.float64)
+    token = norm.token
+    q_values = token.unscaled(q[valid]).cpu().numpy().astype(np.float64)
+    returns = token.unscaled(batch["returns_to_go"][valid]).cpu().numpy().astype(np.float64)
     return value_errors(q_values, returns, norm) | {"steps": float(valid.sum())}
 
 

@@ -17,12 +17,14 @@ from typing import Any
 import numpy as np
 import torch
 
+from doctor_rl.data.return_token import ReturnToken
+
 
 @dataclass(frozen=True)
 class Choice:
     """What a selection rule sees, for the R environments computed this step: ``q``
     (R, N) in return units, the candidates' returns (R, N), the current targets (R,),
-    each environment's own random stream, β, the return scale and the rule's argument
+    each environment's own random stream, β, the run's return token and the rule's argument
     (the ``c`` of ``offset+c``; None for a rule without one)."""
 
     q: np.ndarray
@@ -30,7 +32,7 @@ class Choice:
     target: np.ndarray
     rngs: Sequence[np.random.Generator]
     beta: float
-    return_scale: float
+    token: ReturnToken
     argument: float | None
 
 
@@ -102,7 +104,7 @@ def _max(choice: Choice) -> np.ndarray:
 
 
 def _boltzmann(choice: Choice) -> np.ndarray:
-    scaled = choice.q / choice.return_scale
+    scaled = choice.token.scaled(choice.q)
     return np.array(
         [
             boltzmann_choice(scaled[j : j + 1], choice.beta, rng)[0]
@@ -117,13 +119,13 @@ def current_windows(
     candidates: np.ndarray,
     target: np.ndarray,
     p: int,
-    return_scale: float,
+    token: ReturnToken,
     discount: float,
 ) -> torch.Tensor:
     """The history's return tokens with position ``p`` replaced by each candidate's."""
     n = candidates.shape[1]
     out = returns.repeat_interleave(n, dim=0)
-    out[:, p] = torch.from_numpy(candidates.reshape(-1) / return_scale).to(out)
+    out[:, p] = torch.from_numpy(token.scaled(candidates.reshape(-1))).to(out)
     return out
 
 

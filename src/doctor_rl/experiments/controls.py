@@ -16,6 +16,7 @@ from __future__ import annotations
 import numpy as np
 import torch
 
+from doctor_rl.data.return_token import ReturnToken
 from doctor_rl.doctor.selection import (
     Choice,
     register_candidate_windows,
@@ -42,7 +43,7 @@ def shifted_windows(
     candidates: np.ndarray,
     target: np.ndarray,
     p: int,
-    return_scale: float,
+    token: ReturnToken,
     discount: float,
 ) -> torch.Tensor:
     """Positions j ≤ p move by ``γ^(p−j) (R_i − R_t)`` (R_j = r_j + γ R_(j+1)); at j = p
@@ -51,7 +52,7 @@ def shifted_windows(
     out = returns.repeat_interleave(n, dim=0)
     offset = (candidates - np.asarray(target, dtype=np.float64)[:, None]).reshape(-1)
     powers = discount ** np.arange(p, -1, -1, dtype=np.float64)  # γ^(p−j), j = 0 … p
-    shift = offset[:, None] * powers[None, :] / return_scale
+    shift = token.scaled(offset[:, None] * powers[None, :])
     out[:, : p + 1] += torch.from_numpy(shift).to(out)
     return out
 

@@ -2,8 +2,9 @@
 
 Every (task, method, seed) *cell* is trained and then evaluated: each saved checkpoint
 is evaluated with the same protocol (10 episodes seeded 0…9, target = the training
-data's max return in the run's return-token units; Doctor with the double check in
-alignment mode, MTM with its single return token, DT with its own evaluation), and the
+data's max return, in return units and discounted as the run's tokens; Doctor with the
+double check in alignment mode, MTM with its single return token, DT with its own
+evaluation), and the
 cell's result — every checkpoint's score, the last and the best checkpoint, the
 dataset hash, config, seed, code version, wall times, the machine — is written to
 ``out/cells/<task>__<method>__s<seed>.json``. A cell whose JSON exists is skipped; a
