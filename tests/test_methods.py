@@ -260,3 +260,21 @@ def test_doctor_rl_methods_lists_the_registry() -> None:
     names = [line.split()[0] for line in result.output.splitlines()]
     assert names == ["doctor", "mtm", "dt", "dt_check", "iql", "cql", "td3bc", "bc"]
     assert "dt_check   doctor-rl  value head" in result.output
+
+
+def test_an_experiment_refuses_a_setting_one_of_its_methods_would_ignore(
+    tmp_path: Path, minari_root: Path
+) -> None:
+    """``experiment alignment --methods doctor,dt --td-steps 3``: DT would ignore the TD
+    length; refused before anything is built or trained."""
+    from typer.testing import CliRunner
+
+    from doctor_rl.cli import app
+
+    args = ["experiment", "alignment", "--task", "maze2d-umaze", "--preset", "tiny"]
+    result = CliRunner().invoke(
+        app, [*args, "--methods", "doctor,dt", "--td-steps", "3", "--out", str(tmp_path / "e")]
+    )
+    assert result.exit_code == 2
+    assert "method 'dt' has no value head and no masked views" in result.output
+    assert not (tmp_path / "e").exists() and not minari_root.exists()

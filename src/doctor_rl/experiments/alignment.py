@@ -75,6 +75,9 @@ def run_alignment(
     mode = mode_for(selection_mode, target_offset)
     for target in targets or ():  # before anything is trained
         get_task(task).check_target_return(target, "--targets item")
+    for method in methods:  # a setting a method would ignore, refused before any training
+        config = preset(preset_name, task=task, method=method, discount=discount, **overrides)
+        get_method(method).check_config(config)
     started = time.perf_counter()
     out.mkdir(parents=True, exist_ok=True)
     base = load_dataset(dataset_spec or task, task=task)
