@@ -63,6 +63,10 @@ def replay(trainer: Trainer, steps: int) -> dict[str, np.ndarray]:
         left = lengths[windows["episode_index"]] - 1 - at_end
         rows["pre_fall"][step] = float(np.mean(left < PRE_FALL_STEPS))
         rows["window_step"][step] = float(np.mean(at_end))
+        if mask is None:  # a method without masks (DT): it always sees its whole window
+            for name in ("acting_state", "visible", "inference_view"):
+                rows[name][step] = np.nan
+            continue
         rows["acting_state"][step] = float(acting in mask)
         rows["visible"][step] = float(mask.size)
         rows["inference_view"][step] = float(np.array_equal(mask, view))

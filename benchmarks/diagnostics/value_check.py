@@ -189,7 +189,8 @@ def table(out: Path, task: str) -> None:
         a, t, s = r["acting_position"], r["training"], r["score"]
         c = r["config"]
         rows.append(
-            f"| {r['cell']} | {c.get('td_steps', 1)} | {c['expectile'] or 'family'} | "
+            f"| {r['cell']} | {c.get('experimental', c).get('td_steps', 1)} | "
+            f"{c['expectile'] or 'family'} | "
             f"{c['steps']} | {r['seed']} | {a['spearman']:.3f} | "
             f"{a['mean_abs_error_over_range']:.3f} | {t['td_share_loss']:.3g} | "
             f"{t['td_share_grad']:.3g} | {t['recon_action']:.4f} | "
