@@ -20,9 +20,10 @@ EXPECTED = json.loads((FIXTURES / "expected.json").read_text())
 @pytest.mark.parametrize("method", ["doctor", "dt"])
 def test_a_0_2_0_run_folder_acts_as_it_did(method: str) -> None:
     agent = doctor_rl.load(FIXTURES / method)
-    # δ as it was (0.4 moved the default from 5% to 50% of the data's best return; DT
-    # ignores it): the same weights and settings act the same.
-    action = agent.policy(target_return=50.0, seed=0, return_window_fraction=0.05).act(
+    # δ as it was (0.4 moved the default from 5% to 50% of the data's best return; a
+    # method without a value head refuses it): the same weights and settings act the same.
+    check = {"return_window_fraction": 0.05} if method == "doctor" else {}
+    action = agent.policy(target_return=50.0, seed=0, **check).act(
         np.asarray(EXPECTED["observation"], dtype=np.float32)
     )
     np.testing.assert_allclose(action, EXPECTED[method], rtol=0, atol=1e-6)

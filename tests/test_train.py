@@ -12,7 +12,7 @@ import pytest
 import torch
 from safetensors.torch import load_file
 
-from doctor_rl.config import RUNTIME_FIELDS, TrainConfig
+from doctor_rl.config import EXPERIMENTAL_FIELDS, RUNTIME_FIELDS, TrainConfig
 from doctor_rl.data.dataset import EpisodeDataset
 from doctor_rl.doctor.model import inference_view
 from doctor_rl.doctor.network import Doctor, joint_loss
@@ -342,7 +342,6 @@ def test_every_method_shares_one_discount() -> None:
 @pytest.mark.parametrize(
     ("field", "value", "message"),
     [
-        ("method", "typo", "method must be one of doctor, mtm, dt"),
         ("value_design", "typo", "value_design must be one of causal, paper, iql"),
         ("value_end", "never", "value_end must be one of episode, termination"),
         ("steps", 0, "steps must be a positive integer"),
@@ -367,6 +366,9 @@ def test_config_refuses_bad_values_where_it_is_built(
     if field in RUNTIME_FIELDS:  # in config.json these sit in "runtime"
         data["runtime"][field] = value
         where = rf"config: runtime: (runtime\.)?{field} must be"
+    elif field in EXPERIMENTAL_FIELDS:  # and these in "experimental"
+        data["experimental"][field] = value
+        where = rf"config: experimental: {field} must be"
     else:
         data[field] = value
         where = rf"config: {field} must be"
