@@ -6,7 +6,7 @@
 For each run (trained with its own γ) and each target (a multiple of the data's best
 return, in the run's token units), plays ``--episodes`` whole episodes twice: with the
 token kept in ``[min, max(max, R_0)]`` of the training data's return-to-go (the
-default, ``history.return_token_bounds``) and with the bound switched off (what
+default, ``ReturnToken.bounds``) and with the bound switched off (what
 versions before 0.2 did). Records, per run and variant, the scaled token's range over
 every step, the share of steps whose token lies outside that range, and the achieved
 return per target (the same seeds in both variants, so the difference is the bound's).
@@ -27,7 +27,6 @@ from benchmarks.diagnostics.common import write_run_result
 from doctor_rl.core.files import write_text_atomic
 from doctor_rl.doctor.double_check import DoubleCheckConfig
 from doctor_rl.evaluate import evaluate_targets
-from doctor_rl.history import return_token_bounds
 
 
 class _TokenRecorder:
@@ -81,7 +80,7 @@ def summarise(
     scale = norm.return_scale
     tokens = played["tokens"]
     wanted = np.repeat(targets, episodes)
-    low, high = return_token_bounds(norm, wanted) or (None, None)
+    low, high = norm.token.bounds(wanted) or (None, None)
     assert low is not None and high is not None
     valid = ~np.isnan(tokens)
     outside = valid & ((tokens < low[None] - 1e-9) | (tokens > high[None] + 1e-9))

@@ -13,20 +13,13 @@ import torch
 from doctor_rl.data.normalization import Normalization
 
 
-def return_token_bounds(
-    normalization: Normalization, target_returns: np.ndarray
-) -> tuple[np.ndarray, np.ndarray] | None:
-    """Per environment, the range the return token is kept in (return units):
-    :meth:`doctor_rl.data.return_token.ReturnToken.bounds`."""
-    return normalization.token.bounds(target_returns)
-
-
 class ReturnConditionedHistory:
     """What every return-conditioned policy here keeps for E environments stepped in
     lockstep: the last K states, actions and target returns, the window built from
     them (current step at position ``p = min(t, K − 1)``), and the target update
     ``R ← (R − r) / γ`` (DT's ``R − r`` when γ = 1), kept inside
-    :func:`return_token_bounds` — the same token for DT, MTM and Doctor.
+    ``ReturnToken.bounds`` (:mod:`doctor_rl.data.return_token`) — the same token for DT,
+    MTM and Doctor.
 
     Why the bound: the token must stay in the range the model was trained on for a
     whole episode. Without it, an agent that earns more than asked drives the token
@@ -49,7 +42,7 @@ class ReturnConditionedHistory:
         self.discount = discount
         self.num_envs = int(np.asarray(target_returns).shape[0])
         self.initial_targets = np.asarray(target_returns, dtype=np.float64).copy()
-        self.token_bounds = return_token_bounds(normalization, self.initial_targets)
+        self.token_bounds = self.token.bounds(self.initial_targets)
         self.reset()
 
     def reset(self) -> None:

@@ -34,7 +34,7 @@ from doctor_rl.data.normalization import Normalization
 from doctor_rl.data.sampler import Batch, WindowSampler
 from doctor_rl.doctor.model import sample_training_mask
 from doctor_rl.methods import get_method
-from doctor_rl.methods.base import Method, StepInputs
+from doctor_rl.methods.base import StepInputs
 
 METRICS = ("loss",)  # what every method logs; each adds its own (Method.metrics)
 
@@ -341,18 +341,19 @@ class Trainer:
     def value_check(self, windows: int = 2048) -> dict[str, float]:
         """The method's diagnostics (:meth:`Method.diagnostics`; Doctor: the value check)
         on ``windows`` windows drawn by a sampler of their own (the training sampler's RNG
-        is not touched, so resume stays exact)."""
-        if type(self.method).diagnostics is Method.diagnostics:
-            return {}
-        sampler = WindowSampler(
-            self.dataset,
-            self.context,
-            seed=10_000 + self.config.seed,
-            return_discount=self.config.discount,
-        )
-        batch = batch_to_tensors(sampler.sample(windows), self.normalization, self.device)
-        self.model.eval()
-        return self.method.diagnostics(self.model, batch, self.normalization)
+        is not touched, so resume stays exact); drawn only if the method looks at them."""
+
+        def held_out() -> dict[str, torch.Tensor]:
+            sampler = WindowSampler(
+                self.dataset,
+                self.context,
+                seed=10_000 + self.config.seed,
+                return_discount=self.config.discount,
+            )
+            self.model.eval()
+            return batch_to_tensors(sampler.sample(windows), self.normalization, self.device)
+
+        return self.method.diagnostics(self.model, held_out, self.normalization)
 
     def _progress_bar(self) -> Any:
         if not self.progress:

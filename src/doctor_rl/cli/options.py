@@ -104,12 +104,13 @@ def _methods(command: str) -> tuple[str, ...]:
     return all_methods() if command == "benchmark_command" else tuple(METHODS)
 
 
-def _literal(name: str) -> Callable[[str], tuple[str, ...]]:
-    def allowed(_: str) -> tuple[str, ...]:
-        from doctor_rl import config, experimental_config
+def _literal(module: str, name: str) -> Callable[[str], tuple[str, ...]]:
+    """The values of the Literal ``name`` of ``doctor_rl.<module>``."""
 
-        where = config if hasattr(config, name) else experimental_config
-        return tuple(get_args(getattr(where, name)))
+    def allowed(_: str) -> tuple[str, ...]:
+        from importlib import import_module
+
+        return tuple(get_args(getattr(import_module(f"doctor_rl.{module}"), name)))
 
     return allowed
 
@@ -146,8 +147,8 @@ _CHOICES: dict[str, Callable[[str], tuple[str, ...]]] = {
     "method": _methods,
     "methods": _methods,
     "value_design": lambda _: _value_heads(),
-    "value_end": _literal("ValueEnd"),
-    "return_token": _literal("ReturnToken"),
+    "value_end": _literal("experimental_config", "ValueEnd"),
+    "return_token": _literal("config", "ReturnToken"),
     "mode": lambda _: _modes(),
     "explore": lambda _: _explore_rules(),
     "candidate_history": lambda _: _windows(),

@@ -3,6 +3,7 @@ and reconstruction loss, no TD term, acting with its single return token)."""
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import replace
 from typing import Any, ClassVar
 
@@ -105,14 +106,17 @@ class DoctorMethod(Method):
         return {"td_share_grad": td_norm / max(td_norm + recon_norm, 1e-30)}
 
     def diagnostics(
-        self, model: nn.Module, batch: dict[str, Tensor], normalization: Normalization
+        self,
+        model: nn.Module,
+        held_out: Callable[[], dict[str, Tensor]],
+        normalization: Normalization,
     ) -> dict[str, float]:
         """The value check (:func:`doctor_rl.doctor.network.value_calibration`); MTM's
-        value head is never trained, so it has none."""
+        value head is never trained, so it has none (and draws no windows)."""
         if not self.value_head:
             return {}
         assert isinstance(model, Doctor)
-        return value_calibration(model, batch, normalization)
+        return value_calibration(model, held_out(), normalization)
 
     def after_step(self, model: nn.Module, target: nn.Module | None, config: TrainConfig) -> None:
         """The EMA update of the target the value head bootstraps from (MTM: none, its

@@ -25,10 +25,6 @@ class Doctor(nn.Module):
         self.transformer = MaskedTrajectoryModel(obs_dim, act_dim, context, model)
         self.value_head: ValueHead = value_head(design, model.width, act_dim, model.value_width)
 
-    @property
-    def design(self) -> str:
-        return self.value_head.name
-
     def value_inputs(
         self,
         recon: dict[str, Tensor] | None,

@@ -77,10 +77,6 @@ class ValueHead(nn.Module):
         super().__init__()
         self.q1 = _QNetwork(width, act_dim, hidden)
 
-    @property
-    def design(self) -> str:
-        return self.name
-
     def q(self, latent: Tensor, action: Tensor) -> Tensor:
         """The action value used by the double check."""
         return self.q1(latent, action)  # type: ignore[no-any-return]

@@ -68,7 +68,7 @@ def _listed_everywhere(folder: Path, path: Path, spec: dict[str, Any]) -> None:
     found = {
         str(p.parent.relative_to(folder))
         for p in folder.rglob(str(spec["result_file"]))
-        if p.parent != folder and "cells" not in p.relative_to(folder).parts
+        if p.parent != folder
     }
     missing = sorted(found - listed)
     if missing:

@@ -70,7 +70,6 @@ D3RLPY: dict[str, ExternalMethod] = {
         ExternalMethod("bc"),
     )
 }
-D3RLPY_METHODS = tuple(D3RLPY)
 D3RLPY_VERSION = "2.8.1"
 WORKER = Path(__file__).with_name("d3rlpy_worker.py")
 DEFAULT_VENV = Path("~/.cache/doctor-rl/d3rlpy-venv").expanduser()
@@ -116,10 +115,8 @@ class BaselineConfig:
     device: str = "cpu"
 
     def __post_init__(self) -> None:
-        if self.method not in D3RLPY_METHODS:
-            raise ValueError(
-                f"method must be one of {', '.join(D3RLPY_METHODS)}, got {self.method!r}"
-            )
+        if self.method not in D3RLPY:
+            raise ValueError(f"method must be one of {', '.join(D3RLPY)}, got {self.method!r}")
         require_int("seed", self.seed, 0, SEED_MAX)
         for name in ("steps", "checkpoint_every", "batch_size"):
             require_int(name, getattr(self, name))
@@ -170,8 +167,8 @@ def train_d3rlpy(config: BaselineConfig, run_dir: Path, dataset: EpisodeDataset)
     """Train one d3rlpy baseline into ``run_dir``; returns the last checkpoint. A run
     whose last checkpoint exists is not retrained; an unfinished one starts over
     (d3rlpy's training loop cannot resume)."""
-    if config.method not in D3RLPY_METHODS:
-        raise ValueError(f"unknown d3rlpy method {config.method!r} ({', '.join(D3RLPY_METHODS)})")
+    if config.method not in D3RLPY:
+        raise ValueError(f"unknown d3rlpy method {config.method!r} ({', '.join(D3RLPY)})")
     final = final_checkpoint(config, run_dir)
     if final.exists():
         return final

@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import copy
 from abc import ABC, abstractmethod
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any, ClassVar
 
@@ -154,10 +155,14 @@ class Method(ABC):
             )
 
     def diagnostics(
-        self, model: nn.Module, batch: dict[str, Tensor], normalization: Normalization
+        self,
+        model: nn.Module,
+        held_out: Callable[[], dict[str, Tensor]],
+        normalization: Normalization,
     ) -> dict[str, float]:
-        """What the run's summary records about the trained model on held-out windows
-        (Doctor: its value check, ``value_check`` in train_summary.json); none by default."""
+        """What the run's summary records about the trained model on held-out windows,
+        drawn by ``held_out()`` only if this method looks at them (Doctor: its value check,
+        ``value_check`` in train_summary.json); none by default."""
         return {}
 
     def check_data(self, config: TrainConfig, dataset: Any) -> None:
