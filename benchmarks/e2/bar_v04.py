@@ -11,6 +11,11 @@ best), the best return; then the bar's three checks (issue 38):
 2. Doctor's error beyond the support is below MTM's;
 3. inside it, Doctor's is no worse than MTM's.
 
+and the same comparisons for the levers of item 6 (DT with the double check against its
+own random-choice control and against DT; the ordering term against Doctor and MTM).
+A row with one seed has no std (``null``, shown as "—"), and a check that needs one says
+``met: null`` (not enough seeds) rather than a verdict.
+
     python -m benchmarks.e2.bar_v04 [docs/results/e2_alignment/v04]
 """
 
@@ -62,7 +67,7 @@ def _stats(by_seed: dict[int, dict[str, Any]]) -> dict[str, Any]:
         values = [by_seed[s][name] for s in sorted(by_seed)]
         out[name] = {
             "mean": statistics.fmean(values),
-            "std": statistics.pstdev(values),
+            "std": statistics.pstdev(values) if len(values) > 1 else None,
             "by_seed": values,
         }
     out["code_versions"] = sorted({r["code_version"] for r in by_seed.values()})
@@ -70,40 +75,77 @@ def _stats(by_seed: dict[int, dict[str, Any]]) -> dict[str, Any]:
     return out
 
 
+def _beats_control(choice: dict[str, Any], control: dict[str, Any]) -> dict[str, Any]:
+    out: dict[str, Any] = {}
+    for metric in ("error_beyond", "band_error"):
+        gain = control[metric]["mean"] - choice[metric]["mean"]
+        stds = [choice[metric]["std"], control[metric]["std"]]
+        spread = None if None in stds else max(stds)
+        out[metric] = {
+            "random_minus_choice": gain,
+            "seeds_std": spread,
+            "met": None if spread is None else gain > spread,
+        }
+    return out
+
+
+def _compare(a: dict[str, Any], b: dict[str, Any], names: tuple[str, str]) -> dict[str, Any]:
+    out: dict[str, Any] = {}
+    enough = len(a["seeds"]) > 1 and len(b["seeds"]) > 1
+    for metric in ("error_beyond", "band_error", "error_inside", "radt_error"):
+        # beyond the support: strictly below; inside it: no worse (issue 38's wording)
+        strict = metric in ("error_beyond", "band_error")
+        x, y = a[metric]["mean"], b[metric]["mean"]
+        below = x < y if strict else x <= y
+        out[metric] = {
+            names[0]: a[metric]["mean"],
+            names[1]: b[metric]["mean"],
+            "met": below if enough else None,
+        }
+    return out
+
+
 def _check(table: dict[str, dict[str, Any]]) -> dict[str, Any]:
+    """Issue 38's bar (Doctor against its control and MTM), then the levers' comparisons."""
+
     def get(variant: str, method: str) -> dict[str, Any] | None:
         return table.get(f"{variant}/{method}")
 
     doctor, control, mtm = get("align", "doctor"), get("random", "doctor"), get("align", "mtm")
+    dt, dt_check = get("align", "dt"), get("dtcheck", "dt_check")
+    dt_check_random, order = get("dtcheck_random", "dt_check"), get("order", "doctor")
     checks: dict[str, Any] = {}
+
+    def add(prefix: str, found: dict[str, Any], metrics: tuple[str, ...]) -> None:
+        for metric in metrics:
+            checks[f"{prefix} ({metric})"] = found[metric]
+
+    beyond, inside = ("error_beyond", "band_error"), ("error_inside", "radt_error")
     if doctor and control:
-        for metric in ("error_beyond", "band_error"):
-            gain = control[metric]["mean"] - doctor[metric]["mean"]
-            spread = max(control[metric]["std"], doctor[metric]["std"])
-            checks[f"choice_beats_random_beyond ({metric})"] = {
-                "random_minus_choice": gain,
-                "seeds_std": spread,
-                "met": gain > spread,
-            }
+        add("choice_beats_random_beyond", _beats_control(doctor, control), beyond)
     if doctor and mtm:
-        for metric in ("error_beyond", "band_error"):
-            checks[f"doctor_below_mtm_beyond ({metric})"] = {
-                "doctor": doctor[metric]["mean"],
-                "mtm": mtm[metric]["mean"],
-                "met": doctor[metric]["mean"] < mtm[metric]["mean"],
-            }
-        for metric in ("error_inside", "radt_error"):
-            checks[f"doctor_no_worse_than_mtm_inside ({metric})"] = {
-                "doctor": doctor[metric]["mean"],
-                "mtm": mtm[metric]["mean"],
-                "met": doctor[metric]["mean"] <= mtm[metric]["mean"],
-            }
+        add("doctor_below_mtm_beyond", _compare(doctor, mtm, ("doctor", "mtm")), beyond)
+        add("doctor_no_worse_than_mtm_inside", _compare(doctor, mtm, ("doctor", "mtm")), inside)
+    if dt_check and dt_check_random:
+        found = _beats_control(dt_check, dt_check_random)
+        add("lever 6a: dt_check choice beats its random control beyond", found, beyond)
+    if dt_check and dt:
+        found = _compare(dt_check, dt, ("dt_check", "dt"))
+        add("lever 6a: dt_check below dt beyond", found, beyond)
+        add("lever 6a: dt_check no worse than dt inside", found, inside)
+    for name, other in (("doctor", doctor), ("mtm", mtm)):
+        if order and other:
+            found = _compare(order, other, ("order", name))
+            add(f"lever 6b: order below {name} beyond", found, beyond)
+            add(f"lever 6b: order no worse than {name} inside", found, inside)
     return checks
 
 
 def _markdown(table: dict[str, dict[str, Any]], checks: dict[str, Any]) -> str:
     def cell(row: dict[str, Any], name: str, digits: int) -> str:
-        return f"{row[name]['mean']:.{digits}f} ± {row[name]['std']:.{digits}f}"
+        std = row[name]["std"]
+        spread = "—" if std is None else f"{std:.{digits}f}"
+        return f"{row[name]['mean']:.{digits}f} ± {spread}"
 
     lines = [
         "| variant | method | seeds | error inside | error beyond | RADT error inside | "
@@ -118,10 +160,13 @@ def _markdown(table: dict[str, dict[str, Any]], checks: dict[str, Any]) -> str:
             f"{cell(row, 'radt_error', 1)} | {cell(row, 'band_error', 1)} | "
             f"{cell(row, 'best', 0)} |"
         )
-    lines += ["", "| bar (issue 38) | numbers | met |", "|---|---|---|"]
+    lines += ["", "| bar (issue 38), then the levers | numbers | met |", "|---|---|---|"]
+    verdict = {True: "yes", False: "no", None: "not enough seeds"}
     for name, check in checks.items():
-        numbers = ", ".join(f"{k} {v:.3f}" for k, v in check.items() if k != "met")
-        lines.append(f"| {name} | {numbers} | {'yes' if check['met'] else 'no'} |")
+        numbers = ", ".join(
+            f"{k} {'—' if v is None else f'{v:.3f}'}" for k, v in check.items() if k != "met"
+        )
+        lines.append(f"| {name} | {numbers} | {verdict[check['met']]} |")
     return "\n".join(lines) + "\n"
 
 
