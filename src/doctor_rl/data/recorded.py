@@ -200,6 +200,33 @@ RECORDED_BUILDS: tuple[RecordedBuild, ...] = (
         # first 12 digits (docs/datasets.md), but its full hash was not kept.
         modes=("portable",),
     ),
+    RecordedBuild(
+        "maze2d-umaze-dense",
+        0,
+        1_000_000,
+        "ff6ee1bdf14fb3a1bde0545d0510d4339e20e7bae59b7c350ab021c83045b299",
+        PORTABLE,
+        # first recorded in the portable mode on an AMD EPYC host on 2026-12-22
+        modes=("portable",),
+    ),
+    RecordedBuild(
+        "maze2d-medium-dense",
+        0,
+        2_000_000,
+        "42d3763fb6654bc97a134e4fa03097d1fee1d1b7584df84af681678d3781bb47",
+        PORTABLE,
+        # first recorded in the portable mode on an AMD EPYC host on 2026-12-22
+        modes=("portable",),
+    ),
+    RecordedBuild(
+        "maze2d-large-dense",
+        0,
+        4_000_000,
+        "8d8cce15978da6469ee9081905593fcc86452803287b3cd3e2df6906a074b4b7",
+        PORTABLE,
+        # first recorded in the portable mode on an AMD EPYC host on 2026-12-22
+        modes=("portable",),
+    ),
 )
 
 
