@@ -53,6 +53,19 @@ def _evaluations(text: str) -> list[dict[str, str]]:
     ]
 
 
+def _recorded_evaluations(recorded: dict[str, Any], task: str) -> list[dict[str, str]] | None:
+    """The behaviour agent's per-chunk evaluations the recorded build came with: a
+    build_locomotion record keeps its CSV; a check record (the portable hashes) keeps, per
+    task, the evaluations of the build it recorded. None where the record kept none."""
+    if "behaviour_evaluations_csv" in recorded:
+        return _evaluations(recorded["behaviour_evaluations_csv"])
+    for row in recorded.get("rows", []):
+        if row["task"] == task and "behaviour_evaluations" in row:
+            found: list[dict[str, str]] = row["behaviour_evaluations"]["rebuilt"]
+            return found
+    return None
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--tasks", default="hopper-medium-replay,hopper-medium")
@@ -156,9 +169,10 @@ def main() -> None:
             mine = args.minari / "doctor-rl-behaviour" / folder
             recorded = json.loads(source.read_text())
             rebuilt = _evaluations((mine / "evaluations.csv").read_text())
+            before = _recorded_evaluations(recorded, task)
             row["behaviour_evaluations"] = {
                 "rebuilt": rebuilt,
-                "recorded": _evaluations(recorded["behaviour_evaluations_csv"])[: len(rebuilt)],
+                "recorded": None if before is None else before[: len(rebuilt)],
             }
         print(json.dumps({k: v for k, v in row.items() if k != "behaviour_evaluations"}))
         rows.append(row)

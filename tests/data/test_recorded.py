@@ -201,3 +201,29 @@ def test_benchmark_names_the_package_a_rebuilt_dataset_differs_in() -> None:
     maze = recorded_build("maze2d-umaze", 0, None)
     assert maze is not None  # no torch in Maze2D's recipe: the host is not the reason there
     assert _why_rebuilt_differs("maze2d-umaze", {maze.content_hash: ["m.json"]}, host) == ""
+
+
+def test_the_hash_check_reads_the_behaviour_evaluations_of_a_portable_record() -> None:
+    """check_build_hashes compares a rebuilt behaviour agent's per-chunk evaluations with
+    the recorded build's: a build_locomotion record keeps them as a CSV, the portable
+    record (a check file) in its task's row. Reading the latter used to raise KeyError
+    after an hour's build."""
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location(
+        "check_build_hashes", ROOT / "benchmarks" / "data" / "check_build_hashes.py"
+    )
+    assert spec is not None and spec.loader is not None
+    check = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(check)
+    portable = json.loads((ROOT / recorded.PORTABLE).read_text())
+    found = check._recorded_evaluations(portable, "hopper-medium-replay")
+    assert found is not None and found[0]["chunk"] == "0"
+    assert float(found[0]["return_mean"]) > 0
+    assert check._recorded_evaluations(portable, "maze2d-umaze") is None
+    locomotion = json.loads(
+        (ROOT / "docs/results/datasets/build_locomotion_hopper.json").read_text()
+    )
+    assert check._recorded_evaluations(locomotion, "hopper-medium") == check._evaluations(
+        locomotion["behaviour_evaluations_csv"]
+    )
