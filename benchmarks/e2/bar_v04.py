@@ -12,7 +12,8 @@ best), the best return; then the bar's three checks (issue 38):
 3. inside it, Doctor's is no worse than MTM's.
 
 and the same comparisons for the levers of item 6 (DT with the double check against its
-own random-choice control and against DT; the ordering term against Doctor and MTM).
+own random-choice control and against DT; the ordering term against Doctor and MTM),
+each on the seeds both rows have.
 A row with one seed has no std (``null``, shown as "—"), and a check that needs one says
 ``met: null`` (not enough seeds) rather than a verdict.
 
@@ -90,17 +91,25 @@ def _beats_control(choice: dict[str, Any], control: dict[str, Any]) -> dict[str,
 
 
 def _compare(a: dict[str, Any], b: dict[str, Any], names: tuple[str, str]) -> dict[str, Any]:
+    """a against b on the seeds both have (a lever with fewer seeds is compared with the
+    same seeds of the other row, not with its mean over more)."""
+    common = [s for s in a["seeds"] if s in b["seeds"]]
+
+    def mean(row: dict[str, Any], metric: str) -> float:
+        by_seed = dict(zip(row["seeds"], row[metric]["by_seed"], strict=True))
+        return statistics.fmean(by_seed[s] for s in common)
+
     out: dict[str, Any] = {}
-    enough = len(a["seeds"]) > 1 and len(b["seeds"]) > 1
     for metric in ("error_beyond", "band_error", "error_inside", "radt_error"):
         # beyond the support: strictly below; inside it: no worse (issue 38's wording)
         strict = metric in ("error_beyond", "band_error")
-        x, y = a[metric]["mean"], b[metric]["mean"]
+        x, y = mean(a, metric), mean(b, metric)
         below = x < y if strict else x <= y
         out[metric] = {
-            names[0]: a[metric]["mean"],
-            names[1]: b[metric]["mean"],
-            "met": below if enough else None,
+            names[0]: x,
+            names[1]: y,
+            "seeds": common,
+            "met": below if len(common) > 1 else None,
         }
     return out
 
@@ -163,9 +172,13 @@ def _markdown(table: dict[str, dict[str, Any]], checks: dict[str, Any]) -> str:
     lines += ["", "| bar (issue 38), then the levers | numbers | met |", "|---|---|---|"]
     verdict = {True: "yes", False: "no", None: "not enough seeds"}
     for name, check in checks.items():
-        numbers = ", ".join(
-            f"{k} {'—' if v is None else f'{v:.3f}'}" for k, v in check.items() if k != "met"
-        )
+
+        def show(v: Any) -> str:
+            if isinstance(v, list):
+                return ",".join(map(str, v))
+            return "—" if v is None else f"{v:.3f}"
+
+        numbers = ", ".join(f"{k} {show(v)}" for k, v in check.items() if k != "met")
         lines.append(f"| {name} | {numbers} | {verdict[check['met']]} |")
     return "\n".join(lines) + "\n"
 
