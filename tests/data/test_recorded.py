@@ -83,9 +83,14 @@ def test_every_portable_hash_is_in_the_portable_builds_file() -> None:
         assert all(r["rebuilt_hash"] == build.content_hash for r in mine), build.task
 
 
-def test_the_verdict_knows_the_build_mode() -> None:
+def test_the_verdict_knows_the_build_mode(monkeypatch: pytest.MonkeyPatch) -> None:
     """Only a hash recorded for the build's mode is compared; otherwise the verdict says
-    that none is recorded for this mode yet, naming the one that is."""
+    that none is recorded for this mode yet, naming the one that is. (hopper-medium as
+    it was before its portable recording: its native row alone.)"""
+    kept = tuple(
+        b for b in RECORDED_BUILDS if b.task != "hopper-medium" or "portable" not in b.modes
+    )
+    monkeypatch.setattr(recorded, "RECORDED_BUILDS", kept)
     native_only = recorded_build("hopper-medium", 0, None, "native")
     assert native_only is not None and recorded_build("hopper-medium", 0, None, "portable") is None
     note = after_build("hopper-medium", 0, None, False, "ab" * 32, RECORDED_VERSIONS, "portable")

@@ -123,6 +123,36 @@ RECORDED_BUILDS: tuple[RecordedBuild, ...] = (
         _HOPPER,
     ),
     RecordedBuild(
+        "hopper-medium",
+        0,
+        1_000_000,
+        "e0c3e009f40bdae0c855a76b79bdca254d178c3a88a4b47ce92903055d107f72",
+        PORTABLE,
+        # first recorded in the portable mode on an AMD EPYC host on 2026-12-22, from the
+        # behaviour agent whose hopper-medium-replay build gave its recorded portable hash
+        modes=("portable",),
+    ),
+    RecordedBuild(
+        "hopper-expert",
+        0,
+        1_000_000,
+        "a042f0a5342cede4761678d798ac643714981f281f6f8d19c78d18ef840fadd0",
+        PORTABLE,
+        # first recorded in the portable mode on an AMD EPYC host on 2026-12-22, from the
+        # behaviour agent whose hopper-medium-replay build gave its recorded portable hash
+        modes=("portable",),
+    ),
+    RecordedBuild(
+        "hopper-medium-expert",
+        0,
+        2_000_000,
+        "fd2d2f6ab21359acdf8f4c2439a98e9b241c5d70067dd50e071a0c5bab9cbc89",
+        PORTABLE,
+        # first recorded in the portable mode on an AMD EPYC host on 2026-12-22, from the
+        # behaviour agent whose hopper-medium-replay build gave its recorded portable hash
+        modes=("portable",),
+    ),
+    RecordedBuild(
         "hopper-random",
         0,
         1_000_000,
