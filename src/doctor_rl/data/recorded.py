@@ -158,6 +158,9 @@ RECORDED_BUILDS: tuple[RecordedBuild, ...] = (
         1_000_000,
         "85a12d6edbd063162687f5721ff25eabf81a63a9b6510072e450ad55ffd9da52",
         _HOPPER,
+        # built in the portable mode on an AMD EPYC host on 2026-12-22: the same hash
+        # (random actions, no torch in the recipe; build_hashes_portable.json)
+        modes=("native", "portable"),
     ),
     RecordedBuild(
         "walker2d-medium-replay",
