@@ -1,5 +1,5 @@
 """Rebuild recorded datasets from scratch and compare their content hashes with the
-recorded ones (doctor_rl/data/recorded.py), in the portable build mode (``--native``:
+recorded ones (doctor_rl/data/recorded_builds.py), in the portable build mode (``--native``:
 the native one); ``--record`` writes a first row for a task with no hash in that mode.
 
     python -m benchmarks.data.check_build_hashes --tasks hopper-medium-replay,hopper-medium \
@@ -79,7 +79,7 @@ def main() -> None:
         "--record",
         action="store_true",
         help="a task with no recorded hash in this mode gets a row without a comparison "
-        "(its first recording, for doctor_rl/data/recorded.py)",
+        "(its first recording, for doctor_rl/data/recorded_builds.py)",
     )
     args = parser.parse_args()
     env = {**os.environ, "MINARI_DATASETS_PATH": str(args.minari / "datasets")}
