@@ -133,8 +133,9 @@ def _check(table: dict[str, dict[str, Any]]) -> dict[str, Any]:
     if doctor and control:
         add("choice_beats_random_beyond", _beats_control(doctor, control), beyond)
     if doctor and mtm:
-        add("doctor_below_mtm_beyond", _compare(doctor, mtm, ("doctor", "mtm")), beyond)
-        add("doctor_no_worse_than_mtm_inside", _compare(doctor, mtm, ("doctor", "mtm")), inside)
+        found = _compare(doctor, mtm, ("doctor", "mtm"))
+        add("doctor_below_mtm_beyond", found, beyond)
+        add("doctor_no_worse_than_mtm_inside", found, inside)
     if dt_check and dt_check_random:
         found = _beats_control(dt_check, dt_check_random)
         add("lever 6a: dt_check choice beats its random control beyond", found, beyond)
@@ -171,13 +172,13 @@ def _markdown(table: dict[str, dict[str, Any]], checks: dict[str, Any]) -> str:
         )
     lines += ["", "| bar (issue 38), then the levers | numbers | met |", "|---|---|---|"]
     verdict = {True: "yes", False: "no", None: "not enough seeds"}
+
+    def show(v: Any) -> str:
+        if isinstance(v, list):
+            return ",".join(map(str, v))
+        return "—" if v is None else f"{v:.3f}"
+
     for name, check in checks.items():
-
-        def show(v: Any) -> str:
-            if isinstance(v, list):
-                return ",".join(map(str, v))
-            return "—" if v is None else f"{v:.3f}"
-
         numbers = ", ".join(f"{k} {show(v)}" for k, v in check.items() if k != "met")
         lines.append(f"| {name} | {numbers} | {verdict[check['met']]} |")
     return "\n".join(lines) + "\n"
