@@ -9,6 +9,9 @@ to these versions, and the README's install uses it. ``data build`` says, before
 after building, whether its result can be / is the recorded one and, when not, which
 installed package differs; ``benchmark`` does the same when a rebuilt dataset's hash
 differs from its cells'.
+
+The recorded rows themselves (one per task and build mode) live in
+:mod:`doctor_rl.data.recorded_builds`; this module holds the checks and re-exports them.
 """
 
 from __future__ import annotations
