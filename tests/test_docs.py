@@ -5,6 +5,7 @@ exists. A moved or renamed file fails here, not in a reader's browser."""
 
 from __future__ import annotations
 
+import json
 import re
 from pathlib import Path
 
@@ -121,3 +122,27 @@ def test_a_manifest_puts_each_variants_settings_in_the_readme_and_is_checked(
     manifest.write_text(json.dumps({**spec, "variants": [*listed, gone]}))
     with pytest.raises(RecordError, match=r"variant 'v02/gone': .*probe\.json does not exist"):
         write_index(tmp_path)
+
+
+def _strict_json_errors(folder: Path) -> list[str]:
+    """The JSON files under ``folder`` that a strict reader (jq, JavaScript, Go) refuses:
+    NaN or Infinity, which Python's json writes unless told not to."""
+
+    def refuse(constant: str) -> None:
+        raise ValueError(f"{constant} is not JSON")
+
+    errors = []
+    for path in sorted(folder.rglob("*.json")):
+        try:
+            json.loads(path.read_text(), parse_constant=refuse)
+        except ValueError as error:
+            errors.append(f"{path.relative_to(folder)}: {error}")
+    return errors
+
+
+def test_every_result_json_is_strict_json(tmp_path: Path) -> None:
+    (tmp_path / "good.json").write_text('{"a": null, "b": 1.5}')
+    (tmp_path / "bad.json").write_text('{"ranking_spearman": NaN}')
+    assert _strict_json_errors(tmp_path) == ["bad.json: NaN is not JSON"]
+    errors = _strict_json_errors(ROOT / "docs" / "results")
+    assert not errors, "\n".join(errors)

@@ -142,7 +142,8 @@ def summary(rows: list[dict], min_spread: float) -> dict[str, Any]:
         "action_spread": float(np.mean([r["action_spread"] for r in rows])),
         "realised_std": float(np.mean([r["realised_std"] for r in rows])),
         "realised_relative_range": float(np.mean([r["realised_relative_range"] for r in rows])),
-        "ranking_spearman": float(np.mean(ranked)) if ranked else float("nan"),
+        # null, not NaN, when no state qualifies: the file stays strict JSON.
+        "ranking_spearman": float(np.mean(ranked)) if ranked else None,
         "ranking_states": len(ranked),
     }
 
