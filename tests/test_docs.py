@@ -5,7 +5,6 @@ exists. A moved or renamed file fails here, not in a reader's browser."""
 
 from __future__ import annotations
 
-import json
 import re
 from pathlib import Path
 
@@ -124,25 +123,26 @@ def test_a_manifest_puts_each_variants_settings_in_the_readme_and_is_checked(
         write_index(tmp_path)
 
 
-def _strict_json_errors(folder: Path) -> list[str]:
-    """The JSON files under ``folder`` that a strict reader (jq, JavaScript, Go) refuses:
-    NaN or Infinity, which Python's json writes unless told not to."""
-
-    def refuse(constant: str) -> None:
-        raise ValueError(f"{constant} is not JSON")
-
-    errors = []
-    for path in sorted(folder.rglob("*.json")):
-        try:
-            json.loads(path.read_text(), parse_constant=refuse)
-        except ValueError as error:
-            errors.append(f"{path.relative_to(folder)}: {error}")
-    return errors
-
-
 def test_every_result_json_is_strict_json(tmp_path: Path) -> None:
+    """NaN or Infinity in a result file is refused by the index's reader (so `doctor-rl
+    results` names the file), and no file under docs/results holds one."""
+    import pytest
+
+    from doctor_rl.core.records import RecordError
+    from doctor_rl.experiments.results_index import records
+
     (tmp_path / "good.json").write_text('{"a": null, "b": 1.5}')
     (tmp_path / "bad.json").write_text('{"ranking_spearman": NaN}')
-    assert _strict_json_errors(tmp_path) == ["bad.json: NaN is not JSON"]
-    errors = _strict_json_errors(ROOT / "docs" / "results")
+    (tmp_path / "bad.jsonl").write_text('{"a": 1}\n{"b": -Infinity}\n')
+    assert list(records(tmp_path / "good.json")) == [{"a": None, "b": 1.5}]
+    with pytest.raises(RecordError, match=r"bad\.json: not valid JSON \(NaN is not JSON\)"):
+        list(records(tmp_path / "bad.json"))
+    with pytest.raises(RecordError, match=r"bad\.jsonl:2: not valid JSON \(-Infinity"):
+        list(records(tmp_path / "bad.jsonl"))
+    errors = []
+    for path in sorted((ROOT / "docs" / "results").rglob("*.json*")):
+        try:
+            list(records(path))
+        except RecordError as error:
+            errors.append(str(error))
     assert not errors, "\n".join(errors)

@@ -24,8 +24,11 @@ MARKER = "<!-- Below: written by `doctor-rl results`; edit the text above this l
 INDEX_TITLE = "# Results"
 
 
-def _records(path: Path) -> Iterator[dict[str, Any]]:
-    """The JSON objects a result file holds (one, or one per line of a .jsonl)."""
+def records(path: Path) -> Iterator[dict[str, Any]]:
+    """The JSON objects a result file holds (one, or one per line of a .jsonl), read as
+    strict JSON: a file that is not, or that holds NaN or Infinity (which Python's json
+    writes unless told not to, and jq, JavaScript or Go refuse), raises RecordError
+    naming the file (and line)."""
     try:
         text = path.read_text()
     except (OSError, UnicodeDecodeError) as exc:
@@ -40,10 +43,14 @@ def _records(path: Path) -> Iterator[dict[str, Any]]:
         yield payload
 
 
+def _refuse(constant: str) -> None:
+    raise ValueError(f"{constant} is not JSON")
+
+
 def _parse(text: str, where: str) -> Any:
     try:
-        return json.loads(text)
-    except json.JSONDecodeError as exc:
+        return json.loads(text, parse_constant=_refuse)
+    except ValueError as exc:  # json.JSONDecodeError is a ValueError too
         raise RecordError(f"{where}: not valid JSON ({exc})") from None
 
 
@@ -65,7 +72,7 @@ def _provenance(path: Path) -> dict[str, str]:
     hashes: set[str] = set()
     commands: list[str] = []
     seeds: set[str] = set()
-    for record in _records(path):
+    for record in records(path):
         for value in _find(record, ("code_version", "code_versions")):
             versions.update(value if isinstance(value, list) else [str(value)])
         for value in _find(record, ("content_hash", "base_dataset_hash", "dataset_hash")):
