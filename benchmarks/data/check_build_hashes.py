@@ -66,6 +66,14 @@ def _recorded_evaluations(recorded: dict[str, Any], task: str) -> list[dict[str,
     return None
 
 
+def _source_evaluations(source: Path, task: str) -> list[dict[str, str]] | None:
+    """The recorded evaluations in ``source``, or None where no record exists yet (a
+    robot's first recording, e.g. HalfCheetah's: it has no build_locomotion file)."""
+    if not source.exists():
+        return None
+    return _recorded_evaluations(json.loads(source.read_text()), task)
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--tasks", default="hopper-medium-replay,hopper-medium")
@@ -167,9 +175,8 @@ def main() -> None:
                 folder += f"-budget{steps}-every{BEHAVIOUR_RECIPES[robot].checkpoint_every}"
                 source = ROOT / f"docs/results/datasets/build_locomotion_{robot}.json"
             mine = args.minari / "doctor-rl-behaviour" / folder
-            recorded = json.loads(source.read_text())
             rebuilt = _evaluations((mine / "evaluations.csv").read_text())
-            before = _recorded_evaluations(recorded, task)
+            before = _source_evaluations(source, task)
             row["behaviour_evaluations"] = {
                 "rebuilt": rebuilt,
                 "recorded": None if before is None else before[: len(rebuilt)],

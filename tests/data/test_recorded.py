@@ -232,3 +232,20 @@ def test_the_hash_check_reads_the_behaviour_evaluations_of_a_portable_record() -
     assert check._recorded_evaluations(locomotion, "hopper-medium") == check._evaluations(
         locomotion["behaviour_evaluations_csv"]
     )
+
+
+def test_the_hash_check_records_a_robot_with_no_record_yet(tmp_path: Path) -> None:
+    """A robot's first recording (HalfCheetah has no build_locomotion file) has no
+    recorded evaluations to compare: None, not FileNotFoundError after the build."""
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location(
+        "check_build_hashes", ROOT / "benchmarks" / "data" / "check_build_hashes.py"
+    )
+    assert spec is not None and spec.loader is not None
+    check = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(check)
+    missing = tmp_path / "build_locomotion_halfcheetah.json"
+    assert check._source_evaluations(missing, "halfcheetah-medium-replay") is None
+    found = check._source_evaluations(ROOT / recorded.PORTABLE, "hopper-medium-replay")
+    assert found is not None and found[0]["chunk"] == "0"
