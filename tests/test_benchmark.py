@@ -494,6 +494,38 @@ def test_the_report_lists_the_cells_a_recorded_sweep_has_still_to_run(tmp_path: 
     )
     summary = report(tmp_path)
     assert summary["missing"] == ["hopper-medium__dt__s1", "maze2d-umaze__mtm__s0"]
-    assert "Missing: 2 cells a recorded command planned have no result yet" in format_table(summary)
+    assert "Missing: 2 cells a recorded command or plan.json planned have no result" in (
+        format_table(summary)
+    )
     (tmp_path / "commands.json").write_text(json.dumps({"commands": [command]}))  # before 0.4
     assert report(tmp_path)["missing"] == []
+
+
+def test_a_dry_run_writes_the_plan_the_report_lists_missing_cells_from(tmp_path: Path) -> None:
+    """A sweep whose full command has not run yet (its data not built on this machine):
+    ``--dry-run --write-plan`` records every cell, and the report lists those without a
+    result, not only the cells of the commands that ran."""
+    out = tmp_path / "bench"
+    args = ["benchmark", "--methods", "mtm,dt", "--out", str(out), *FAST, "--seeds", "2"]
+    refused = CliRunner().invoke(app, [*args, "--write-plan"])
+    assert refused.exit_code == 2 and "--write-plan goes with --dry-run" in refused.output
+    assert not (out / "plan.json").exists()
+    planned = CliRunner().invoke(app, [*args, "--dry-run", "--write-plan"])
+    assert planned.exit_code == 0, planned.output
+    plan = json.loads((out / "plan.json").read_text())
+    assert plan["planned"] == [
+        "maze2d-umaze__mtm__s0",
+        "maze2d-umaze__dt__s0",
+        "maze2d-umaze__mtm__s1",
+        "maze2d-umaze__dt__s1",
+    ]
+    assert plan["command"].startswith("doctor-rl ")  # sys.argv: pytest's under CliRunner
+    assert not (out / "runs").exists()  # nothing ran
+    (out / "cells").mkdir(parents=True)
+    _write_cell(out / "cells" / "maze2d-umaze__dt__s0.json", "maze2d-umaze", "dt", 0, 5, 5)
+    summary = report(out)
+    assert summary["missing"] == [
+        "maze2d-umaze__mtm__s0",
+        "maze2d-umaze__mtm__s1",
+        "maze2d-umaze__dt__s1",
+    ]

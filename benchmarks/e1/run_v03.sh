@@ -9,7 +9,7 @@
 # OUT before it starts, so on a wiped machine the committed cells count as done.
 #
 #   bash benchmarks/e1/run_v03.sh [OUT]          # OUT defaults to /work/runs/e1-v03
-#   bash benchmarks/e1/run_v03.sh --dry-run      # what is done and what is left
+#   bash benchmarks/e1/run_v03.sh --dry-run      # what is done and what is left (and plan.json)
 #
 # Needs the four datasets (`doctor-rl data build TASK`, ~50 min each for the locomotion
 # ones on one core) and d3rlpy's venv (`doctor-rl baselines setup-d3rlpy`).
@@ -27,11 +27,14 @@ if [[ ${#dry[@]} -eq 0 ]]; then
       cp -n "$out"/cells/*.json "$results/cells/" 2>/dev/null || true; sleep 60
     done ) &
 fi
-doctor-rl benchmark --tasks hopper-medium,hopper-medium-replay,walker2d-medium-replay,maze2d-umaze \
-  --methods mtm,dt,iql --seeds 3 --preset cpu --steps 20000 --eval-every 2500 --episodes 10 \
-  --threads 1 --out "$out" --quiet "${dry[@]}"
-if [[ ${#dry[@]} -eq 0 ]]; then
-  cp -n "$out"/cells/*.json "$results/cells/"
-  cp "$out"/commands.json "$results/" 2>/dev/null || true
-  doctor-rl report "$results"
-fi
+sweep=(--tasks hopper-medium,hopper-medium-replay,walker2d-medium-replay,maze2d-umaze
+  --methods mtm,dt,iql --seeds 3 --preset cpu --steps 20000 --eval-every 2500 --episodes 10
+  --threads 1 --out "$out" --quiet)
+# The whole sweep's cells, for the report's list of what is missing (plan.json).
+doctor-rl benchmark "${sweep[@]}" --dry-run --write-plan
+cp "$out"/plan.json "$results/"
+if [[ ${#dry[@]} -gt 0 ]]; then exit 0; fi
+doctor-rl benchmark "${sweep[@]}"
+cp -n "$out"/cells/*.json "$results/cells/"
+cp "$out"/commands.json "$results/" 2>/dev/null || true
+doctor-rl report "$results"

@@ -54,10 +54,19 @@ def benchmark_command(
     dry_run: Annotated[
         bool, typer.Option("--dry-run", help="List the cells and where each stands; run none.")
     ] = False,
+    write_plan: Annotated[
+        bool,
+        typer.Option(
+            "--write-plan",
+            help="With --dry-run: write the cells to OUT/plan.json, so that `doctor-rl "
+            "report` lists every planned cell without a result (a sweep that spans sessions).",
+        ),
+    ] = False,
 ) -> None:
     """Train and evaluate every (task, method, seed) cell; write cells/*.json and the table."""
 
     from doctor_rl.experiments.benchmark import cell_state, format_table, plan_cells, run_benchmark
+    from doctor_rl.experiments.benchmark.report import write_plan_file
 
     overrides: dict[str, Any] = masking_overrides(mask_ratios, recon_weights)
     overrides.update(token_overrides(return_token))
@@ -68,6 +77,8 @@ def benchmark_command(
         raise ValueError(f"--executor must be local or ray, got {executor!r}")
     task_list = [t.strip() for t in tasks.split(",") if t.strip()]
     method_list = [m.strip() for m in methods.split(",") if m.strip()]
+    if write_plan and not dry_run:
+        raise ValueError("--write-plan goes with --dry-run (a run records its cells itself)")
     if dry_run:
         cells = plan_cells(
             task_list,
@@ -84,6 +95,11 @@ def benchmark_command(
             typer.echo(f"[{index + 1}/{len(cells)}] {cell.name}: {state}")
         done = states.count("done")
         typer.echo(f"{done} of {len(cells)} cells done, {len(cells) - done} to run")
+        if write_plan:
+            plan = write_plan_file(
+                Path(out), "doctor-rl " + " ".join(sys.argv[1:]), [c.name for c in cells]
+            )
+            typer.echo(f"wrote {plan}")
         return
     summary = run_benchmark(
         task_list,

@@ -31,6 +31,26 @@ def summary_commands(out: Path) -> list[dict[str, Any]]:
     return list(require_keys(read_json_object(path), path, "commands")["commands"])
 
 
+def write_plan_file(out: Path, command: str, cells: Sequence[str]) -> Path:
+    """``out/plan.json``: a sweep's every cell, written by ``benchmark --dry-run
+    --write-plan``; the report lists those without a result as missing."""
+    out.mkdir(parents=True, exist_ok=True)
+    path = out / "plan.json"
+    write_json(path, {"command": command, "planned": list(cells)})
+    return path
+
+
+def planned_cells(out: Path) -> list[str]:
+    """The cells ``out/plan.json`` and the commands of ``out/commands.json`` planned, in
+    that order, each once."""
+    names: list[str] = []
+    path = out / "plan.json"
+    if path.exists():
+        names += list(require_keys(read_json_object(path), path, "planned")["planned"])
+    names += [name for entry in summary_commands(out) for name in entry.get("planned", [])]
+    return list(dict.fromkeys(names))
+
+
 def _train_wall(cell: dict[str, Any]) -> float | None:
     """A cell's training wall time. A cell whose invocation only reused a trained run
     (train_wall_s ≈ 0) takes the run's own — that run's last training segment (from its
@@ -127,7 +147,7 @@ def report(out: Path) -> dict[str, Any]:
             entry["label"] = mine[0]["dataset"].get("label")
             table.setdefault(task, {})[method] = entry
     recorded = summary_commands(out)
-    planned = dict.fromkeys(name for entry in recorded for name in entry.get("planned", []))
+    planned = planned_cells(out)
     done = {path.stem for path in paths}
     summary = {
         "missing": [name for name in planned if name not in done],
@@ -348,8 +368,8 @@ def format_table(summary: dict[str, Any]) -> str:
     if missing:
         lines += [
             "",
-            f"Missing: {len(missing)} cells a recorded command planned have no result yet "
-            f"(run the command again to continue): {', '.join(missing)}.",
+            f"Missing: {len(missing)} cells a recorded command or plan.json planned have no "
+            f"result yet (run the command again to continue): {', '.join(missing)}.",
         ]
     return "\n".join(lines) + "\n"
 
