@@ -7,6 +7,7 @@ import dataclasses
 import json
 import re
 from pathlib import Path
+from typing import Any
 
 import pytest
 from typer.testing import CliRunner
@@ -208,11 +209,9 @@ def test_benchmark_names_the_package_a_rebuilt_dataset_differs_in() -> None:
     assert _why_rebuilt_differs("maze2d-umaze", {maze.content_hash: ["m.json"]}, host) == ""
 
 
-def test_the_hash_check_reads_the_behaviour_evaluations_of_a_portable_record() -> None:
-    """check_build_hashes compares a rebuilt behaviour agent's per-chunk evaluations with
-    the recorded build's: a build_locomotion record keeps them as a CSV, the portable
-    record (a check file) in its task's row. Reading the latter used to raise KeyError
-    after an hour's build."""
+def _check_build_hashes() -> Any:
+    """benchmarks/data/check_build_hashes.py, loaded as a module (benchmarks is no package
+    the tests import)."""
     import importlib.util
 
     spec = importlib.util.spec_from_file_location(
@@ -221,6 +220,15 @@ def test_the_hash_check_reads_the_behaviour_evaluations_of_a_portable_record() -
     assert spec is not None and spec.loader is not None
     check = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(check)
+    return check
+
+
+def test_the_hash_check_reads_the_behaviour_evaluations_of_a_portable_record() -> None:
+    """check_build_hashes compares a rebuilt behaviour agent's per-chunk evaluations with
+    the recorded build's: a build_locomotion record keeps them as a CSV, the portable
+    record (a check file) in its task's row. Reading the latter used to raise KeyError
+    after an hour's build."""
+    check = _check_build_hashes()
     portable = json.loads((ROOT / recorded.PORTABLE).read_text())
     found = check._recorded_evaluations(portable, "hopper-medium-replay")
     assert found is not None and found[0]["chunk"] == "0"
@@ -237,14 +245,7 @@ def test_the_hash_check_reads_the_behaviour_evaluations_of_a_portable_record() -
 def test_the_hash_check_records_a_robot_with_no_record_yet(tmp_path: Path) -> None:
     """A robot's first recording (HalfCheetah has no build_locomotion file) has no
     recorded evaluations to compare: None, not FileNotFoundError after the build."""
-    import importlib.util
-
-    spec = importlib.util.spec_from_file_location(
-        "check_build_hashes", ROOT / "benchmarks" / "data" / "check_build_hashes.py"
-    )
-    assert spec is not None and spec.loader is not None
-    check = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(check)
+    check = _check_build_hashes()
     missing = tmp_path / "build_locomotion_halfcheetah.json"
     assert check._source_evaluations(missing, "halfcheetah-medium-replay") is None
     found = check._source_evaluations(ROOT / recorded.PORTABLE, "hopper-medium-replay")

@@ -77,6 +77,7 @@ def benchmark_command(
         raise ValueError(f"--executor must be local or ray, got {executor!r}")
     task_list = [t.strip() for t in tasks.split(",") if t.strip()]
     method_list = [m.strip() for m in methods.split(",") if m.strip()]
+    command = "doctor-rl " + " ".join(sys.argv[1:])
     if write_plan and not dry_run:
         raise ValueError("--write-plan goes with --dry-run (a run records its cells itself)")
     if dry_run:
@@ -96,9 +97,7 @@ def benchmark_command(
         done = states.count("done")
         typer.echo(f"{done} of {len(cells)} cells done, {len(cells) - done} to run")
         if write_plan:
-            plan = write_plan_file(
-                Path(out), "doctor-rl " + " ".join(sys.argv[1:]), [c.name for c in cells]
-            )
+            plan = write_plan_file(Path(out), command, [c.name for c in cells])
             typer.echo(f"wrote {plan}")
         return
     summary = run_benchmark(
@@ -112,7 +111,7 @@ def benchmark_command(
         executor=executor,  # type: ignore[arg-type]
         address=address,
         progress=not quiet,
-        command="doctor-rl " + " ".join(sys.argv[1:]),
+        command=command,
         eval_every=eval_every,
         **overrides,
     )
