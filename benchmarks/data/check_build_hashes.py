@@ -15,6 +15,11 @@ the recorded ones, and the installed versions of the data-changing packages. Row
 earlier run wrote for other tasks or other package versions are kept, so one file can
 hold the same task rebuilt under two MuJoCo versions.
 Run it on an otherwise idle machine: Hopper takes about 25 min, Walker2d about 35.
+
+``--emulate-cpu MODEL`` runs each portable build's child on an emulated CPU (QEMU user
+mode, ``benchmarks/data/emulation.py``: e.g. ``Haswell-noTSX``, an Intel CPU with AVX2),
+so a recorded hash can be checked against another CPU kind's code paths on this host;
+the rows say so (``emulated_cpu``). Emulation is about ten times slower.
 """
 
 from __future__ import annotations
@@ -31,11 +36,13 @@ import time
 from pathlib import Path
 from typing import Any
 
+from benchmarks.data.emulation import cpu_seen, qemu_prefix, qemu_version
 from benchmarks.paths import DATASETS, ROOT
 from doctor_rl.core.files import write_json
 from doctor_rl.core.provenance import code_version, host_cpu
 from doctor_rl.data.behaviour import BEHAVIOUR_RECIPES
 from doctor_rl.data.locomotion import SHORT_REPLAY_STEPS
+from doctor_rl.data.portable import portable_environment
 from doctor_rl.data.recorded import (
     RECORDED_VERSIONS,
     differing,
@@ -74,6 +81,31 @@ def _source_evaluations(source: Path, task: str) -> list[dict[str, str]] | None:
     return _recorded_evaluations(json.loads(source.read_text()), task)
 
 
+def _emulated(model: str | None) -> dict[str, Any] | None:
+    """The emulated CPU the builds run on, as the rows record it (None: this host's)."""
+    if model is None:
+        return None
+    qemu_prefix(model)  # refuses a missing emulator or an unknown model before any build
+    return {"model": model, "qemu": qemu_version(), "seen": cpu_seen(model)}
+
+
+def _build_emulated(task: str, seed: int, model: str, env: dict[str, str]) -> None:
+    """The portable build's child (``python -m doctor_rl.data.portable``, what ``data
+    build`` starts) run on the emulated CPU itself: QEMU user mode would run a child that
+    an emulated ``data build`` started natively."""
+    arguments = json.dumps({"task_name": task, "seed": seed, "progress": False})
+    done = subprocess.run(
+        [*qemu_prefix(model), sys.executable, "-m", "doctor_rl.data.portable", arguments],
+        env={**env, **portable_environment()},
+        stdout=subprocess.PIPE,  # its progress and QEMU's notes go to stderr
+        text=True,
+        check=False,
+    )
+    if done.returncode != 0:
+        last = (done.stdout.strip().splitlines() or ["(no message)"])[-1]
+        raise SystemExit(f"{task}: the emulated ({model}) build exited {done.returncode}: {last}")
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--tasks", default="hopper-medium-replay,hopper-medium")
@@ -89,7 +121,19 @@ def main() -> None:
         help="a task with no recorded hash in this mode gets a row without a comparison "
         "(its first recording, for doctor_rl/data/recorded_builds.py)",
     )
+    parser.add_argument(
+        "--emulate-cpu",
+        metavar="MODEL",
+        help="build on this emulated CPU (qemu-x86_64 -cpu MODEL; portable builds of "
+        "recorded hashes only)",
+    )
     args = parser.parse_args()
+    if args.emulate_cpu and (args.native or args.record):
+        raise SystemExit(
+            "--emulate-cpu checks recorded portable hashes: it takes neither --native nor "
+            "--record (a first recording is made on a real CPU)"
+        )
+    emulated = _emulated(args.emulate_cpu)
     env = {**os.environ, "MINARI_DATASETS_PATH": str(args.minari / "datasets")}
     versions = installed_versions()
     # Rows of earlier runs with other package versions (or other tasks) are kept.
@@ -105,6 +149,7 @@ def main() -> None:
         or r["installed_versions"] != versions
         or r.get("build_mode", "native") != mode
         or r.get("host_cpu", host_cpu()) != host_cpu()
+        or r.get("emulated_cpu") != emulated
     ]
     for task in [t for t in args.tasks.split(",") if t]:
         build = recorded_build(task, args.seed, None, mode)
@@ -121,7 +166,9 @@ def main() -> None:
             text=True,
         )
         built_here = info.returncode != 0  # not built there yet
-        if built_here:
+        if built_here and emulated:
+            _build_emulated(task, args.seed, args.emulate_cpu, env)
+        elif built_here:
             subprocess.run(
                 [*CLI, "data", "build", task, "--quiet", "--seed", str(args.seed)]
                 + (["--native"] if args.native else []),
@@ -147,6 +194,7 @@ def main() -> None:
             "steps": found["steps"],
             "build_mode": mode,
             "host_cpu": found.get("host_cpu"),
+            "emulated_cpu": emulated,
             "installed_versions": versions,
             "recorded_hash": None if build is None else build.content_hash,
             "recorded_in": None if build is None else build.source,
@@ -189,6 +237,7 @@ def main() -> None:
                 "command": "python -m benchmarks.data.check_build_hashes "
                 f"--tasks {args.tasks} --seed {args.seed} --minari <fresh folder>"
                 + (" --native" if args.native else "")
+                + (f" --emulate-cpu {args.emulate_cpu}" if args.emulate_cpu else "")
                 + (" --record" if args.record else ""),
                 "machine": f"{platform.machine()}, {os.cpu_count()} cores, "
                 f"Python {platform.python_version()}",

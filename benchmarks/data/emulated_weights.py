@@ -1,0 +1,96 @@
+"""Train tests/pinned/weights_probe.py's tiny fixed-seed runs (every method) on emulated
+CPUs of other kinds, pinned (the portable mode) and unpinned, and compare their weights'
+sha256 with this host's and with tests/pinned/weights.json.
+
+    python -m benchmarks.data.emulated_weights --cpus EPYC-Rome,Haswell-noTSX,SandyBridge
+
+A pinned run that matches on every model says the portable mode's torch / MKL / NumPy
+paths compute the same bytes on those CPU kinds; the unpinned runs are the control (they
+must differ somewhere, or the probe does not reach the code paths the pins choose).
+Each emulated run takes 2–4 min (QEMU user mode, ``benchmarks/data/emulation.py``).
+Writes docs/results/datasets/pinned_weights_emulated_cpus.json (or ``--out``).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import subprocess
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+from benchmarks.data.emulation import cpu_seen, qemu_prefix, qemu_version
+from benchmarks.paths import DATASETS, ROOT, command_line
+from doctor_rl.core.files import write_json
+from doctor_rl.core.provenance import code_version, host_cpu
+from doctor_rl.data.portable import portable_environment
+
+PROBE = ROOT / "tests" / "pinned" / "weights_probe.py"
+RECORD = ROOT / "tests" / "pinned" / "weights.json"
+
+
+def probe(model: str | None, pinned: bool) -> dict[str, Any]:
+    """The probe's hashes on ``model`` (None: this host), with or without the pins (one
+    thread either way: the thread count is not what is compared)."""
+    env = {**os.environ, "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
+    if pinned:
+        env.update(portable_environment())
+    env["PYTHONPATH"] = os.pathsep.join([str(ROOT / "src"), env.get("PYTHONPATH", "")])
+    prefix = [] if model is None else qemu_prefix(model)
+    started = time.perf_counter()
+    done = subprocess.run(
+        [*prefix, sys.executable, str(PROBE)], env=env, capture_output=True, text=True
+    )
+    wall = round(time.perf_counter() - started, 1)
+    if done.returncode != 0:
+        tail = [ln for ln in done.stderr.splitlines() if "TCG doesn't support" not in ln]
+        return {"error": f"exit {done.returncode}: {' '.join(tail[-2:])}", "wall_s": wall}
+    return {"hashes": json.loads(done.stdout), "wall_s": wall}
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--cpus", default="EPYC-Rome,Haswell-noTSX,SandyBridge")
+    parser.add_argument("--out", type=Path, default=DATASETS / "pinned_weights_emulated_cpus.json")
+    args = parser.parse_args()
+    models = [m for m in args.cpus.split(",") if m]
+    for model in models:
+        qemu_prefix(model)  # refuse an unknown model before any run
+    recorded = json.loads(RECORD.read_text())["hashes"]
+    host = {"pinned": probe(None, True), "unpinned": probe(None, False)}
+    rows = []
+    for model in models:
+        row: dict[str, Any] = {"model": model, "seen": cpu_seen(model)}
+        for pinned in (True, False):
+            got = probe(model, pinned)
+            key = "pinned" if pinned else "unpinned"
+            mine = host[key].get("hashes")
+            got["equals_host"] = None if "hashes" not in got else got["hashes"] == mine
+            row[key] = got
+            print(model, key, got.get("equals_host", got.get("error")), flush=True)
+        rows.append(row)
+    pinned_host = host["pinned"].get("hashes")
+    write_json(
+        args.out,
+        {
+            "command": command_line(),
+            "host_cpu": host_cpu(),
+            "host_seen": cpu_seen(None),
+            "qemu": qemu_version(),
+            "code_version": code_version(),
+            "probe": "tests/pinned/weights_probe.py (6 steps of every method, tiny preset)",
+            "host": host,
+            "host_pinned_equals_record": {
+                kind: pinned_host == hashes for kind, hashes in recorded.items()
+            },
+            "emulated": rows,
+        },
+    )
+    print(f"wrote {args.out}")
+
+
+if __name__ == "__main__":
+    main()
