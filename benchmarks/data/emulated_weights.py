@@ -22,7 +22,7 @@ import time
 from pathlib import Path
 from typing import Any
 
-from benchmarks.data.emulation import cpu_seen, qemu_prefix, qemu_version
+from benchmarks.data.emulation import cpu_seen, failure, qemu_prefix, qemu_version
 from benchmarks.paths import DATASETS, ROOT, command_line
 from doctor_rl.core.files import write_json
 from doctor_rl.core.provenance import code_version, host_cpu
@@ -46,8 +46,7 @@ def probe(model: str | None, pinned: bool) -> dict[str, Any]:
     )
     wall = round(time.perf_counter() - started, 1)
     if done.returncode != 0:
-        tail = [ln for ln in done.stderr.splitlines() if "TCG doesn't support" not in ln]
-        return {"error": f"exit {done.returncode}: {' '.join(tail[-2:])}", "wall_s": wall}
+        return {"error": failure(done), "wall_s": wall}
     return {"hashes": json.loads(done.stdout), "wall_s": wall}
 
 

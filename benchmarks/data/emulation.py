@@ -68,6 +68,13 @@ def qemu_version() -> str:
     return done.stdout.splitlines()[0].strip()
 
 
+def failure(done: subprocess.CompletedProcess[str]) -> str:
+    """A failed child's exit status and last stderr lines, without QEMU's notes on CPUID
+    features its emulator lacks (one per feature, at every start)."""
+    tail = [ln for ln in done.stderr.splitlines() if "TCG doesn't support" not in ln]
+    return f"exit {done.returncode}: {' '.join(tail[-2:])}"
+
+
 def cpu_seen(model: str | None) -> dict[str, object]:
     """What NumPy and torch detect on the emulated ``model`` (None: on this host)."""
     prefix = [] if model is None else qemu_prefix(model)
@@ -75,7 +82,6 @@ def cpu_seen(model: str | None) -> dict[str, object]:
         [*prefix, sys.executable, "-c", _SEEN], capture_output=True, text=True, check=False
     )
     if done.returncode != 0:
-        tail = [ln for ln in done.stderr.splitlines() if "TCG doesn't support" not in ln]
-        return {"error": f"exit {done.returncode}: {' '.join(tail[-2:])}"}
+        return {"error": failure(done)}
     seen: dict[str, object] = json.loads(done.stdout.strip().splitlines()[-1])
     return seen

@@ -145,7 +145,7 @@ def _child() -> None:
 
 
 def _run(model: str | None) -> dict[str, Any]:
-    from benchmarks.data.emulation import qemu_prefix
+    from benchmarks.data.emulation import failure, qemu_prefix
     from doctor_rl.data.portable import portable_environment
 
     prefix = [] if model is None else qemu_prefix(model)
@@ -156,8 +156,7 @@ def _run(model: str | None) -> dict[str, Any]:
         text=True,
     )
     if done.returncode != 0:
-        tail = [ln for ln in done.stderr.splitlines() if "TCG doesn't support" not in ln]
-        return {"error": f"exit {done.returncode}: {' '.join(tail[-2:])}"}
+        return {"error": failure(done)}
     found: dict[str, Any] = json.loads(done.stdout.strip().splitlines()[-1])
     return found
 
