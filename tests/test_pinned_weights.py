@@ -11,14 +11,12 @@ skips, naming the command that records it."""
 from __future__ import annotations
 
 import json
-import os
-import subprocess
 import sys
 from pathlib import Path
 
 import pytest
 
-from doctor_rl.data.portable import portable_environment
+from tests.pinned.launch import run_probe
 
 HERE = Path(__file__).resolve().parent
 RECORD = HERE / "pinned" / "weights.json"
@@ -37,15 +35,7 @@ def cpu_kind() -> str:
 
 
 def probe() -> dict[str, str]:
-    env = {**os.environ, **portable_environment()}
-    env["PYTHONPATH"] = os.pathsep.join([str(HERE.parent / "src"), env.get("PYTHONPATH", "")])
-    done = subprocess.run(
-        [sys.executable, str(HERE / "pinned" / "weights_probe.py")],
-        env=env,
-        capture_output=True,
-        text=True,
-        timeout=600,
-    )
+    done = run_probe(timeout=600)
     assert done.returncode == 0, done.stderr[-3000:]
     return dict(json.loads(done.stdout))
 
@@ -56,7 +46,7 @@ def test_fixed_seed_runs_train_to_the_recorded_weights() -> None:
     if kind not in recorded:
         pytest.skip(
             f"no weights recorded for CPU kind {kind!r} (recorded: {', '.join(recorded)}); "
-            "record them with: python tests/test_pinned_weights.py --record"
+            "record them with: python -m tests.test_pinned_weights --record"
         )
     assert probe() == recorded[kind]
 
@@ -65,7 +55,7 @@ if __name__ == "__main__" and sys.argv[1:] == ["--record"]:
     data = json.loads(RECORD.read_text()) if RECORD.is_file() else {"hashes": {}}
     data["about"] = (
         "sha256 of tiny fixed-seed runs' weights (tests/pinned/weights_probe.py, portable "
-        "mode), per CPU kind; written by python tests/test_pinned_weights.py --record"
+        "mode), per CPU kind; written by python -m tests.test_pinned_weights --record"
     )
     data["hashes"][cpu_kind()] = probe()
     RECORD.write_text(json.dumps(data, indent=1, sort_keys=True) + "\n")

@@ -15,35 +15,25 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
-import subprocess
-import sys
 import time
 from pathlib import Path
 from typing import Any
+
+from tests.pinned.launch import run_probe
 
 from benchmarks.data.emulation import cpu_seen, failure, qemu_prefix, qemu_version
 from benchmarks.paths import DATASETS, ROOT, command_line
 from doctor_rl.core.files import write_json
 from doctor_rl.core.provenance import code_version, host_cpu
-from doctor_rl.data.portable import portable_environment
 
-PROBE = ROOT / "tests" / "pinned" / "weights_probe.py"
 RECORD = ROOT / "tests" / "pinned" / "weights.json"
 
 
 def probe(model: str | None, pinned: bool) -> dict[str, Any]:
     """The probe's hashes on ``model`` (None: this host), with or without the pins (one
     thread either way: the thread count is not what is compared)."""
-    env = {**os.environ, "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
-    if pinned:
-        env.update(portable_environment())
-    env["PYTHONPATH"] = os.pathsep.join([str(ROOT / "src"), env.get("PYTHONPATH", "")])
-    prefix = [] if model is None else qemu_prefix(model)
     started = time.perf_counter()
-    done = subprocess.run(
-        [*prefix, sys.executable, str(PROBE)], env=env, capture_output=True, text=True
-    )
+    done = run_probe(prefix=[] if model is None else qemu_prefix(model), pinned=pinned)
     wall = round(time.perf_counter() - started, 1)
     if done.returncode != 0:
         return {"error": failure(done), "wall_s": wall}
