@@ -227,6 +227,56 @@ RECORDED_BUILDS: tuple[RecordedBuild, ...] = (
         modes=("portable",),
     ),
     RecordedBuild(
+        "halfcheetah-medium-replay",
+        0,
+        50_000,
+        "46a77116d4a45d6ea33f2d38c4507ca614a8e9f54f13a5693e3f6ab2bc02957d",
+        PORTABLE,
+        # first recorded, in the portable mode, on AMD EPYC hosts 2026-12-23/24 (the SAC
+        # agent's 40 chunks resumed across four sessions)
+        modes=("portable",),
+    ),
+    RecordedBuild(
+        "halfcheetah-medium",
+        0,
+        1_000_000,
+        "78696425de4df694b8507fc69ec43988a7e29f2880222ccf4ddd1b3c31a20037",
+        PORTABLE,
+        # first recorded, in the portable mode, on AMD EPYC hosts 2026-12-23/24 (the SAC
+        # agent's 40 chunks resumed across four sessions)
+        modes=("portable",),
+    ),
+    RecordedBuild(
+        "halfcheetah-random",
+        0,
+        1_000_000,
+        "88258f488b779aad5adc28ef2edf616acd2e94404c712f320ef85d6613afbff9",
+        PORTABLE,
+        # first recorded, in the portable mode, on AMD EPYC hosts 2026-12-23/24 (the SAC
+        # agent's 40 chunks resumed across four sessions)
+        modes=("portable",),
+    ),
+    RecordedBuild(
+        "halfcheetah-expert",
+        0,
+        1_000_000,
+        "62f31841ec15e74bf08e8fec7c354c3fb0acf3e29836746a2aaeee5a19d51af3",
+        PORTABLE,
+        # first recorded, in the portable mode, on AMD EPYC hosts 2026-12-23/24 (the SAC
+        # agent's 40 chunks resumed across four sessions)
+        modes=("portable",),
+    ),
+    RecordedBuild(
+        "halfcheetah-medium-expert",
+        0,
+        2_000_000,
+        "0179c91e5fdbd7615f050f0c8c2cfaeac21d3f11bdd4854d8d320f3a7f908a8e",
+        PORTABLE,
+        # first recorded, in the portable mode, on AMD EPYC hosts 2026-12-23/24 (the SAC
+        # agent's 40 chunks resumed across four sessions)
+        modes=("portable",),
+    ),
+    RecordedBuild(
         "maze2d-umaze",
         0,
         1_000_000,
