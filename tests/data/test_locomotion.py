@@ -14,10 +14,15 @@ from safetensors.torch import load_file
 pytest.importorskip("stable_baselines3")
 
 from doctor_rl.core.provenance import host_cpu
-from doctor_rl.data.behaviour import BEHAVIOUR_RECIPES, BehaviourRecipe, BehaviourTrainer
+from doctor_rl.data.behaviour import (
+    BEHAVIOUR_RECIPES,
+    TRAIN_STEPS_PER_SECOND,
+    BehaviourRecipe,
+    BehaviourTrainer,
+)
 from doctor_rl.data.build import behaviour_trainer, build_dataset
 from doctor_rl.data.loaders import load_minari
-from doctor_rl.data.locomotion import collect
+from doctor_rl.data.locomotion import COLLECT_STEPS_PER_SECOND, collect, estimated_seconds
 
 # 4 chunks of one PPO rollout each (8 envs × 256 steps), 2 evaluation episodes.
 TINY_PPO = dataclasses.replace(
@@ -89,6 +94,22 @@ def test_learner_data_is_every_collected_step(tmp_path: Path) -> None:
         assert episode.observations.shape[1] == 11
     rewards = np.concatenate([e.rewards for e in episodes])
     assert np.isfinite(rewards).all() and rewards.std() > 0
+
+
+def test_estimate_uses_the_runs_own_chunk_times(tmp_path: Path) -> None:
+    trainer = BehaviourTrainer(TINY_PPO, seed=0, folder=tmp_path / "b", progress=False)
+    collect_seconds = 5000 / COLLECT_STEPS_PER_SECOND
+    fresh = TINY_PPO.total_timesteps / TRAIN_STEPS_PER_SECOND["ppo"]
+    assert estimated_seconds(trainer, 5000) == pytest.approx(fresh + collect_seconds)
+    trainer.train(until_chunk=0)
+    # a slow first chunk: the estimate follows the run's measured pace, not the constant
+    state_file = trainer.chunk_dir(0) / "state.json"
+    state = json.loads(state_file.read_text())
+    state["evaluation"]["chunk_seconds"] = 100.0
+    state_file.write_text(json.dumps(state))
+    chunks_left = TINY_PPO.num_chunks - 1
+    assert estimated_seconds(trainer, 5000) == pytest.approx(chunks_left * 100.0 + collect_seconds)
+    assert estimated_seconds(trainer, 0) == pytest.approx(chunks_left * 100.0)
 
 
 def test_recipe_checks_and_folder_mismatch(tmp_path: Path) -> None:

@@ -139,12 +139,17 @@ def _cut(episode: Episode, length: int) -> Episode:
 
 
 def estimated_seconds(trainer: BehaviourTrainer, steps: int) -> float:
-    """Rough wall time of a build on the 2-core project machine."""
+    """Rough wall time of a build: the chunks left at this run's own measured pace (its
+    checkpoints' ``chunk_seconds``), or at the project machine's pace before the first
+    chunk, plus the collection."""
     recipe = trainer.recipe
-    latest = trainer.latest_chunk()
-    done = 0 if latest is None else latest + 1
-    remaining = max(0, recipe.num_chunks - done) * recipe.checkpoint_every
-    return remaining / TRAIN_STEPS_PER_SECOND[recipe.algorithm] + steps / COLLECT_STEPS_PER_SECOND
+    evaluations = trainer.evaluations()
+    chunks_left = max(0, recipe.num_chunks - len(evaluations))
+    if evaluations:
+        per_chunk = sum(e["chunk_seconds"] for e in evaluations) / len(evaluations)
+    else:
+        per_chunk = recipe.checkpoint_every / TRAIN_STEPS_PER_SECOND[recipe.algorithm]
+    return chunks_left * per_chunk + steps / COLLECT_STEPS_PER_SECOND
 
 
 def build_locomotion(
@@ -199,7 +204,7 @@ def build_locomotion(
         say(
             f"{task.name}: training the {robot} behaviour agent ({recipe.algorithm}, "
             f"{recipe.num_chunks * recipe.checkpoint_every} env steps, checkpoints in "
-            f"{trainer.folder}); expected ≈ {estimate / 60:.0f} min on a 2-core machine; "
+            f"{trainer.folder}); expected ≈ {estimate / 60:.0f} min; "
             "re-run the same command to resume if interrupted"
         )
         trainer.train()

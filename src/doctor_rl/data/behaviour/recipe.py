@@ -143,9 +143,11 @@ BEHAVIOUR_RECIPES: dict[str, BehaviourRecipe] = {
     ),
 }
 
-# Measured on the 2-core project machine (DATA.md and docs/datasets.md), for the
-# wall-time estimate printed before a build.
-TRAIN_STEPS_PER_SECOND: dict[Algorithm, float] = {"ppo": 2500.0, "sac": 150.0}
+# The pace of a portable build (one pinned thread) on the project machine, for the
+# wall-time estimate printed before a build's first chunk; later estimates use the run's
+# own chunk times. Measured 2026-12-23/24 on AMD EPYC from the checkpoints' chunk_seconds:
+# Hopper PPO 40,960 steps in 33.8 s a chunk, HalfCheetah SAC 25,000 in ~500 s.
+TRAIN_STEPS_PER_SECOND: dict[Algorithm, float] = {"ppo": 1200.0, "sac": 50.0}
 
 
 def behaviour_root() -> Path:
