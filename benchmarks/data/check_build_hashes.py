@@ -151,6 +151,16 @@ def main() -> None:
         or r.get("host_cpu", host_cpu()) != host_cpu()
         or r.get("emulated_cpu") != emulated
     ]
+    # The file gathers the rows of many runs: each row names the command, code version
+    # and day that made it (rows written before 2026-12-24 have no such fields; their
+    # commands are in docs/datasets.md), and the top level names the latest run.
+    command = (
+        "python -m benchmarks.data.check_build_hashes "
+        f"--tasks {args.tasks} --seed {args.seed} --minari <fresh folder>"
+        + (" --native" if args.native else "")
+        + (f" --emulate-cpu {args.emulate_cpu}" if args.emulate_cpu else "")
+        + (" --record" if args.record else "")
+    )
     for task in [t for t in args.tasks.split(",") if t]:
         build = recorded_build(task, args.seed, None, mode)
         if build is None and not args.record:
@@ -209,6 +219,9 @@ def main() -> None:
             # False: the folder held the dataset already (built by `doctor-rl data build`)
             "built_by_this_run": built_here,
             "wall_s": round(time.perf_counter() - started, 1),
+            "command": command,
+            "code_version": code_version(),
+            "date": time.strftime("%Y-%m-%d", time.gmtime()),
         }
         robot = task.split("-")[0]
         if not task.startswith("maze2d") and not task.endswith("-random"):
@@ -234,11 +247,7 @@ def main() -> None:
         write_json(
             args.out,
             {
-                "command": "python -m benchmarks.data.check_build_hashes "
-                f"--tasks {args.tasks} --seed {args.seed} --minari <fresh folder>"
-                + (" --native" if args.native else "")
-                + (f" --emulate-cpu {args.emulate_cpu}" if args.emulate_cpu else "")
-                + (" --record" if args.record else ""),
+                "command": command,  # the latest run's; each row names its own
                 "machine": f"{platform.machine()}, {os.cpu_count()} cores, "
                 f"Python {platform.python_version()}",
                 "host_cpu": host_cpu(),

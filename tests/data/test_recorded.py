@@ -250,3 +250,41 @@ def test_the_hash_check_records_a_robot_with_no_record_yet(tmp_path: Path) -> No
     assert check._source_evaluations(missing, "halfcheetah-medium-replay") is None
     found = check._source_evaluations(ROOT / recorded.PORTABLE, "hopper-medium-replay")
     assert found is not None and found[0]["chunk"] == "0"
+
+
+def test_each_hash_check_row_names_the_run_that_made_it(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """build_hashes_portable.json gathers the rows of many runs: a new row names its own
+    command and code version, and an earlier run's row keeps its own (the file's top level
+    names only the latest run). The dataset is "already built": `data info` is faked."""
+    import subprocess
+    import sys
+
+    check = _check_build_hashes()
+    maze = recorded_build("maze2d-umaze", 0, None, "portable")
+    assert maze is not None
+    info = {"steps": maze.steps, "content_hash": maze.content_hash, "build_mode": "portable"}
+    info["host_cpu"] = host_cpu()
+
+    real_run = subprocess.run
+
+    def fake_run(command: list[str], **kwargs: Any) -> subprocess.CompletedProcess[str]:
+        if command[:3] != [*check.CLI[:3]]:
+            return real_run(command, **kwargs)  # git, for the code version
+        assert command[3:] == ["data", "info", "maze2d-umaze", "--json"], command
+        return subprocess.CompletedProcess(command, 0, stdout=json.dumps(info), stderr="")
+
+    out = tmp_path / "hashes.json"
+    earlier = {"task": "hopper-medium", "seed": 0, "command": "an earlier run"}
+    out.write_text(json.dumps({"command": "an earlier run", "rows": [earlier]}))
+    monkeypatch.setattr(check.subprocess, "run", fake_run)
+    argv = ["check", "--tasks", "maze2d-umaze", "--minari", str(tmp_path), "--out", str(out)]
+    monkeypatch.setattr(sys, "argv", argv)
+    check.main()
+    rows = json.loads(out.read_text())["rows"]
+    assert rows[0] == earlier
+    assert rows[1]["match"] is True and rows[1]["code_version"]
+    assert rows[1]["command"].startswith(
+        "python -m benchmarks.data.check_build_hashes --tasks maze2d-umaze"
+    )
