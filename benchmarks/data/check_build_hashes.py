@@ -161,6 +161,7 @@ def main() -> None:
         + (f" --emulate-cpu {args.emulate_cpu}" if args.emulate_cpu else "")
         + (" --record" if args.record else "")
     )
+    version = code_version()  # one per run: the rows' and the top level's
     for task in [t for t in args.tasks.split(",") if t]:
         build = recorded_build(task, args.seed, None, mode)
         if build is None and not args.record:
@@ -220,7 +221,7 @@ def main() -> None:
             "built_by_this_run": built_here,
             "wall_s": round(time.perf_counter() - started, 1),
             "command": command,
-            "code_version": code_version(),
+            "code_version": version,
             "date": time.strftime("%Y-%m-%d", time.gmtime()),
         }
         robot = task.split("-")[0]
@@ -251,7 +252,7 @@ def main() -> None:
                 "machine": f"{platform.machine()}, {os.cpu_count()} cores, "
                 f"Python {platform.python_version()}",
                 "host_cpu": host_cpu(),
-                "code_version": code_version(),
+                "code_version": version,
                 "recorded_versions": dict(RECORDED_VERSIONS),
                 "rows": rows,
             },
