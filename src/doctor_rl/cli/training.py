@@ -263,6 +263,12 @@ def quickstart(
         str | None,
         typer.Option(help="Also copy quickstart.md/.json/.png here (docs/results/quickstart)."),
     ] = None,
+    threads: Annotated[
+        int | None,
+        typer.Option(
+            help="torch threads (default 2: the recorded tables' count; results depend on it)."
+        ),
+    ] = None,
     quiet: Annotated[bool, typer.Option("--quiet")] = False,
 ) -> None:
     """The skill dial: build a dataset of weak to good behaviour, train Doctor, ask for
@@ -279,6 +285,7 @@ def quickstart(
         num_candidates=num_candidates,
         dataset_steps=dataset_steps,
         progress=not quiet,
+        threads=threads,
     )
     typer.echo(job.format_table(summary))
     typer.echo(f"wrote {Path(out) / 'quickstart.png'} and {Path(out) / 'quickstart.json'}")

@@ -46,6 +46,11 @@ class Stage:
     episodes: int = 5
     num_candidates: int = 16
     dataset_steps: int | None = None  # Maze2D: the size of its own small dataset
+    # torch threads for training and evaluation. The float results depend on it (a
+    # reduction splits by thread), so it is fixed, not the machine's core count: the
+    # recorded tables were made at 2 threads, and a 1-core run of the same command gives
+    # another table (docs/results/quickstart/threads_amd_epyc/).
+    threads: int = 2
 
 
 STAGES: dict[str, Stage] = {
@@ -125,10 +130,48 @@ def run_quickstart(
     dataset_steps: int | None = None,
     progress: bool = True,
     method: str = "doctor",
+    threads: int | None = None,
     **overrides: Any,
 ) -> dict[str, Any]:
     """``method``: doctor (the main job); mtm or dt to compare stages and budgets
-    (benchmarks/diagnostics/quickstart_stage.py). ``overrides``: config fields over the stage's."""
+    (benchmarks/diagnostics/quickstart_stage.py). ``overrides``: config fields over the stage's.
+    ``threads``: torch threads (default: the stage's); the caller's count is restored after."""
+    import torch
+
+    before = torch.get_num_threads()
+    try:
+        return _run(
+            out,
+            task,
+            preset_name,
+            seed,
+            episodes,
+            num_candidates,
+            dataset_steps,
+            progress,
+            method,
+            threads,
+            overrides,
+        )
+    finally:
+        torch.set_num_threads(before)
+
+
+def _run(
+    out: Path,
+    task: str,
+    preset_name: str,
+    seed: int,
+    episodes: int | None,
+    num_candidates: int | None,
+    dataset_steps: int | None,
+    progress: bool,
+    method: str,
+    threads: int | None,
+    overrides: dict[str, Any],
+) -> dict[str, Any]:
+    import torch
+
     from doctor_rl.agent import load
     from doctor_rl.evaluate import evaluate_targets
     from doctor_rl.train import Trainer
@@ -140,12 +183,17 @@ def run_quickstart(
         if stage.dataset_steps is None:
             raise ValueError(f"--dataset-steps applies to maze2d-umaze only, not {task}")
         stage = dataclasses.replace(stage, dataset_steps=dataset_steps)
+    threads = threads or stage.threads
+    if threads < 1:
+        raise ValueError(f"--threads must be at least 1, got {threads}")
+    torch.set_num_threads(threads)
     episodes = episodes or stage.episodes
     num_candidates = num_candidates or stage.num_candidates
     started = time.perf_counter()
     dataset = _dataset(stage, seed, progress)
     data_s = time.perf_counter() - started
     chosen = {**stage.overrides, **overrides} if preset_name == "cpu" else dict(overrides)
+    chosen["threads"] = threads
     config = preset(preset_name, task=task, seed=seed, method=method, **chosen)
     run_dir = out / "run"
     existing = latest_checkpoint(run_dir)
@@ -199,6 +247,7 @@ def run_quickstart(
         "double_check": check.to_dict(),
         "episodes": episodes,
         "seed": seed,
+        "threads": threads,
         "rows": rows,
         "dial": dial_summary(rows, norm.dataset_return_min, norm.dataset_return_max),
         "data_wall_s": round(data_s, 1),
@@ -227,10 +276,11 @@ def publish(out: Path, results: Path) -> list[Path]:
 def format_table(summary: dict[str, Any]) -> str:
     gamma = summary["config"]["discount"]
     low, high = summary["dial"]["data_return_range"]
+    threads = f"{summary['threads']} torch threads, " if "threads" in summary else ""
     lines = [
         f"{summary['task']} ({summary['label']}), {summary.get('method', 'doctor')}, "
         f"preset {summary['preset']} "
-        f"({summary['config']['steps']} steps), seed {summary['seed']}, "
+        f"({summary['config']['steps']} steps), seed {summary['seed']}, {threads}"
         f"{summary['episodes']} episodes per target, "
         f"N={summary['double_check']['num_candidates']}, "
         f"dataset {summary['dataset']['content_hash'][:12]} (returns {low:.0f} … {high:.0f})",
