@@ -56,3 +56,11 @@ def test_quickstart_refuses_a_thread_count_below_one() -> None:
     result = CliRunner().invoke(app, ["quickstart", "--threads", "0"])
     assert result.exit_code == 2
     assert "--threads" in result.output and "at least 1" in result.output
+
+
+def test_run_quickstart_refuses_zero_threads_before_building_anything(tmp_path: Path) -> None:
+    from doctor_rl.experiments.quickstart import run_quickstart
+
+    with pytest.raises(ValueError, match="--threads must be at least 1, got 0"):
+        run_quickstart(tmp_path / "qs", threads=0, progress=False)
+    assert not (tmp_path / "qs").exists()

@@ -20,10 +20,12 @@ Re-running resumes or reuses the run.
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import itertools
 import shutil
 import time
+from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -120,6 +122,19 @@ def dial_summary(rows: list[dict[str, Any]], data_min: float, data_max: float) -
     }
 
 
+@contextlib.contextmanager
+def _torch_threads(threads: int) -> Iterator[None]:
+    """torch at ``threads`` threads inside, the caller's count again after."""
+    import torch
+
+    before = torch.get_num_threads()
+    torch.set_num_threads(threads)
+    try:
+        yield
+    finally:
+        torch.set_num_threads(before)
+
+
 def run_quickstart(
     out: Path,
     task: str = DEFAULT_TASK,
@@ -136,42 +151,6 @@ def run_quickstart(
     """``method``: doctor (the main job); mtm or dt to compare stages and budgets
     (benchmarks/diagnostics/quickstart_stage.py). ``overrides``: config fields over the stage's.
     ``threads``: torch threads (default: the stage's); the caller's count is restored after."""
-    import torch
-
-    before = torch.get_num_threads()
-    try:
-        return _run(
-            out,
-            task,
-            preset_name,
-            seed,
-            episodes,
-            num_candidates,
-            dataset_steps,
-            progress,
-            method,
-            threads,
-            overrides,
-        )
-    finally:
-        torch.set_num_threads(before)
-
-
-def _run(
-    out: Path,
-    task: str,
-    preset_name: str,
-    seed: int,
-    episodes: int | None,
-    num_candidates: int | None,
-    dataset_steps: int | None,
-    progress: bool,
-    method: str,
-    threads: int | None,
-    overrides: dict[str, Any],
-) -> dict[str, Any]:
-    import torch
-
     from doctor_rl.agent import load
     from doctor_rl.evaluate import evaluate_targets
     from doctor_rl.train import Trainer
@@ -183,84 +162,84 @@ def _run(
         if stage.dataset_steps is None:
             raise ValueError(f"--dataset-steps applies to maze2d-umaze only, not {task}")
         stage = dataclasses.replace(stage, dataset_steps=dataset_steps)
-    threads = threads or stage.threads
+    threads = stage.threads if threads is None else threads
     if threads < 1:
         raise ValueError(f"--threads must be at least 1, got {threads}")
-    torch.set_num_threads(threads)
-    episodes = episodes or stage.episodes
-    num_candidates = num_candidates or stage.num_candidates
-    started = time.perf_counter()
-    dataset = _dataset(stage, seed, progress)
-    data_s = time.perf_counter() - started
-    chosen = {**stage.overrides, **overrides} if preset_name == "cpu" else dict(overrides)
-    chosen["threads"] = threads
-    config = preset(preset_name, task=task, seed=seed, method=method, **chosen)
-    run_dir = out / "run"
-    existing = latest_checkpoint(run_dir)
-    if existing is None or int(existing.name.split("_")[1]) < config.steps:
-        Trainer(config, run_dir, dataset=dataset, progress=progress).train(
-            resume=existing is not None
+    with _torch_threads(threads):
+        episodes = episodes or stage.episodes
+        num_candidates = num_candidates or stage.num_candidates
+        started = time.perf_counter()
+        dataset = _dataset(stage, seed, progress)
+        data_s = time.perf_counter() - started
+        chosen = {**stage.overrides, **overrides} if preset_name == "cpu" else dict(overrides)
+        chosen["threads"] = threads
+        config = preset(preset_name, task=task, seed=seed, method=method, **chosen)
+        run_dir = out / "run"
+        existing = latest_checkpoint(run_dir)
+        if existing is None or int(existing.name.split("_")[1]) < config.steps:
+            Trainer(config, run_dir, dataset=dataset, progress=progress).train(
+                resume=existing is not None
+            )
+        train_s = time.perf_counter() - started - data_s
+        agent = load(run_dir)
+        norm = agent.normalization
+        returns = dataset.episode_returns(config.discount)
+        targets = dial_targets(returns)
+        check = DoubleCheckConfig(num_candidates=num_candidates)
+        results = evaluate_targets(
+            agent,
+            [t for _, t, _ in targets],
+            episodes=episodes,
+            seed=seed,
+            double_check=check,
+            progress=progress,
         )
-    train_s = time.perf_counter() - started - data_s
-    agent = load(run_dir)
-    norm = agent.normalization
-    returns = dataset.episode_returns(config.discount)
-    targets = dial_targets(returns)
-    check = DoubleCheckConfig(num_candidates=num_candidates)
-    results = evaluate_targets(
-        agent,
-        [t for _, t, _ in targets],
-        episodes=episodes,
-        seed=seed,
-        double_check=check,
-        progress=progress,
-    )
-    eval_s = time.perf_counter() - started - data_s - train_s
-    rows = []
-    for (name, target, graded), result in zip(targets, results, strict=True):
-        result.save(out / f"eval_{name.replace(' ', '_').replace('×', 'x')}.json")
-        rows.append(
-            {
-                "target": name,
-                "target_return": round(target, 3),
-                "graded": graded,
-                "achieved_return": round(float(result.discounted_returns.mean()), 3),
-                "achieved_return_std": round(float(result.discounted_returns.std()), 3),
-                "episode_length": round(float(result.lengths.mean()), 1),
-                "normalized_score": round(float(result.normalized.mean()), 2),
-                "normalized_score_std": round(float(result.normalized.std()), 2),
-            }
-        )
-    wall = time.perf_counter() - started
-    summary = {
-        "task": task,
-        "label": agent.dataset_record.get("label"),
-        "dataset": {k: agent.dataset_record.get(k) for k in ("source", "content_hash")},
-        "dataset_return_min_max_median": [
-            norm.dataset_return_min,
-            norm.dataset_return_max,
-            norm.dataset_return_median,
-        ],
-        "preset": preset_name,
-        "method": method,
-        "config": config.to_dict(),
-        "double_check": check.to_dict(),
-        "episodes": episodes,
-        "seed": seed,
-        "threads": threads,
-        "rows": rows,
-        "dial": dial_summary(rows, norm.dataset_return_min, norm.dataset_return_max),
-        "data_wall_s": round(data_s, 1),
-        "train_wall_s": round(train_s, 1),
-        "eval_wall_s": round(eval_s, 1),
-        "wall_s": round(wall, 1),
-        "code_version": code_version(),
-        "reference": agent.task.reference().source,
-    }
-    write_json(out / "quickstart.json", summary)
-    write_text_atomic(out / "quickstart.md", format_table(summary) + "\n")
-    plot_quickstart(summary, out / "quickstart.png")
-    return summary
+        eval_s = time.perf_counter() - started - data_s - train_s
+        rows = []
+        for (name, target, graded), result in zip(targets, results, strict=True):
+            result.save(out / f"eval_{name.replace(' ', '_').replace('×', 'x')}.json")
+            rows.append(
+                {
+                    "target": name,
+                    "target_return": round(target, 3),
+                    "graded": graded,
+                    "achieved_return": round(float(result.discounted_returns.mean()), 3),
+                    "achieved_return_std": round(float(result.discounted_returns.std()), 3),
+                    "episode_length": round(float(result.lengths.mean()), 1),
+                    "normalized_score": round(float(result.normalized.mean()), 2),
+                    "normalized_score_std": round(float(result.normalized.std()), 2),
+                }
+            )
+        wall = time.perf_counter() - started
+        summary = {
+            "task": task,
+            "label": agent.dataset_record.get("label"),
+            "dataset": {k: agent.dataset_record.get(k) for k in ("source", "content_hash")},
+            "dataset_return_min_max_median": [
+                norm.dataset_return_min,
+                norm.dataset_return_max,
+                norm.dataset_return_median,
+            ],
+            "preset": preset_name,
+            "method": method,
+            "config": config.to_dict(),
+            "double_check": check.to_dict(),
+            "episodes": episodes,
+            "seed": seed,
+            "threads": threads,
+            "rows": rows,
+            "dial": dial_summary(rows, norm.dataset_return_min, norm.dataset_return_max),
+            "data_wall_s": round(data_s, 1),
+            "train_wall_s": round(train_s, 1),
+            "eval_wall_s": round(eval_s, 1),
+            "wall_s": round(wall, 1),
+            "code_version": code_version(),
+            "reference": agent.task.reference().source,
+        }
+        write_json(out / "quickstart.json", summary)
+        write_text_atomic(out / "quickstart.md", format_table(summary) + "\n")
+        plot_quickstart(summary, out / "quickstart.png")
+        return summary
 
 
 def publish(out: Path, results: Path) -> list[Path]:
