@@ -1,6 +1,10 @@
-"""The torch device a run or an agent asks for, checked before anything is built."""
+"""The torch device a run or an agent asks for, checked before anything is built; and
+torch's CPU thread count for a stretch of work."""
 
 from __future__ import annotations
+
+import contextlib
+from collections.abc import Iterator
 
 import torch
 
@@ -27,3 +31,15 @@ def torch_device(name: str | torch.device, where: str = "device") -> torch.devic
     elif device.type == "mps" and not torch.backends.mps.is_available():
         raise ValueError(f"{where} {name!r}: this torch sees no MPS device")
     return device
+
+
+@contextlib.contextmanager
+def torch_threads(threads: int) -> Iterator[None]:
+    """torch at ``threads`` CPU threads inside, the caller's count again after (float
+    results depend on the count: a reduction splits its work by thread)."""
+    before = torch.get_num_threads()
+    torch.set_num_threads(threads)
+    try:
+        yield
+    finally:
+        torch.set_num_threads(before)

@@ -20,12 +20,10 @@ Re-running resumes or reuses the run.
 
 from __future__ import annotations
 
-import contextlib
 import dataclasses
 import itertools
 import shutil
 import time
-from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -122,19 +120,6 @@ def dial_summary(rows: list[dict[str, Any]], data_min: float, data_max: float) -
     }
 
 
-@contextlib.contextmanager
-def _torch_threads(threads: int) -> Iterator[None]:
-    """torch at ``threads`` threads inside, the caller's count again after."""
-    import torch
-
-    before = torch.get_num_threads()
-    torch.set_num_threads(threads)
-    try:
-        yield
-    finally:
-        torch.set_num_threads(before)
-
-
 def run_quickstart(
     out: Path,
     task: str = DEFAULT_TASK,
@@ -152,6 +137,7 @@ def run_quickstart(
     (benchmarks/diagnostics/quickstart_stage.py). ``overrides``: config fields over the stage's.
     ``threads``: torch threads (default: the stage's); the caller's count is restored after."""
     from doctor_rl.agent import load
+    from doctor_rl.core.devices import torch_threads
     from doctor_rl.evaluate import evaluate_targets
     from doctor_rl.train import Trainer
 
@@ -165,7 +151,7 @@ def run_quickstart(
     threads = stage.threads if threads is None else threads
     if threads < 1:
         raise ValueError(f"--threads must be at least 1, got {threads}")
-    with _torch_threads(threads):
+    with torch_threads(threads):
         episodes = episodes or stage.episodes
         num_candidates = num_candidates or stage.num_candidates
         started = time.perf_counter()

@@ -142,7 +142,7 @@ class BehaviourTrainer:
     def train(self, until_chunk: int | None = None) -> None:
         """Train up to (and including) chunk ``until_chunk`` (default: all), resuming
         from the latest checkpoint."""
-        import torch
+        from doctor_rl.core.devices import torch_threads
 
         self.check_folder()
         last = self.recipe.num_chunks - 1 if until_chunk is None else until_chunk
@@ -154,12 +154,8 @@ class BehaviourTrainer:
         # One thread while the agent trains (its results depend on the thread count); the
         # caller's count is put back after, or a build followed by training in the same
         # process (the main job) trained at one thread on a 2-core machine.
-        threads = torch.get_num_threads()
-        torch.set_num_threads(1)
-        try:
+        with torch_threads(1):
             self._train_chunks(start, last)
-        finally:
-            torch.set_num_threads(threads)
 
     def _train_chunks(self, start: int, last: int) -> None:
         env, recorder = make_train_env(self.recipe)
