@@ -313,33 +313,6 @@ def test_cli_train_and_eval(minari_root: Path, tmp_path: Path) -> None:
     assert misused.exit_code == 2 and "only used by --mode offset" in misused.output
 
 
-def test_quickstart_on_maze2d_writes_table_and_plot(minari_root: Path, tmp_path: Path) -> None:
-    from doctor_rl.experiments.quickstart import format_table, run_quickstart
-
-    out = tmp_path / "qs"
-    summary = run_quickstart(
-        out,
-        task="maze2d-umaze",
-        dataset_steps=2000,
-        preset_name="tiny",
-        episodes=2,
-        num_candidates=2,
-        progress=False,
-    )
-    names = [row["target"] for row in summary["rows"]]
-    assert names == ["p10", "p30", "p50", "p70", "p90", "max", "1.25×max"]
-    targets = [row["target_return"] for row in summary["rows"]]
-    assert targets == sorted(targets) and targets[0] > 0  # rewarded episodes only
-    assert summary["rows"][5]["target_return"] == summary["dataset_return_min_max_median"][1]
-    assert summary["rows"][-1]["target_return"] > summary["dataset_return_min_max_median"][1]
-    assert [row["graded"] for row in summary["rows"]] == [True] * 5 + [False] * 2
-    assert (out / "quickstart.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
-    table = format_table(summary)
-    assert "| 1.25×max |" in table and "rises with the target at every step" in table
-    assert "at the data's deciles (p10, p30, p50, p70, p90)" in table
-    assert json.loads((out / "quickstart.json").read_text())["rows"] == summary["rows"]
-
-
 def test_quickstart_default_stage_builds_hopper_and_dials(
     minari_root: Path, tmp_path: Path
 ) -> None:

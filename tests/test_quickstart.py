@@ -1,4 +1,5 @@
-"""The main job's torch threads: fixed by the stage, recorded, and the caller's given back."""
+"""The main job on Maze2D: its table, plot and JSON, and its torch threads (fixed by the
+stage, recorded, the caller's given back)."""
 
 from __future__ import annotations
 
@@ -12,14 +13,15 @@ from typer.testing import CliRunner
 from doctor_rl.cli import app
 
 
-def test_quickstart_pins_its_torch_threads_and_gives_the_callers_back(
+def test_quickstart_on_maze2d_writes_table_and_plot_at_its_own_threads(
     minari_root: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
-    """The table depends on torch's thread count (a 1-core host gave another table from
-    the same data), so the job trains and evaluates at the stage's count, whatever the
-    machine or the caller set, and says so in its JSON and table."""
+    """The table, plot and JSON; and the torch threads: the table depends on their count
+    (a 1-core host gave another table from the same data), so the job trains and
+    evaluates at the stage's count, whatever the machine or the caller set, says so in
+    its JSON and table, and gives the caller's count back."""
     import doctor_rl.evaluate as evaluate_module
-    from doctor_rl.experiments import quickstart as job
+    from doctor_rl.experiments.quickstart import STAGES, format_table, run_quickstart
 
     seen: list[int] = []
     real = evaluate_module.evaluate_targets
@@ -33,23 +35,35 @@ def test_quickstart_pins_its_torch_threads_and_gives_the_callers_back(
     torch.set_num_threads(1)
     try:
         out = tmp_path / "qs"
-        summary = job.run_quickstart(
+        summary = run_quickstart(
             out,
             task="maze2d-umaze",
             dataset_steps=2000,
             preset_name="tiny",
-            episodes=1,
+            episodes=2,
             num_candidates=2,
             progress=False,
         )
         assert torch.get_num_threads() == 1  # the caller's count, given back
     finally:
         torch.set_num_threads(callers)
-    assert job.STAGES["maze2d-umaze"].threads == 2
+    names = [row["target"] for row in summary["rows"]]
+    assert names == ["p10", "p30", "p50", "p70", "p90", "max", "1.25×max"]
+    targets = [row["target_return"] for row in summary["rows"]]
+    assert targets == sorted(targets) and targets[0] > 0  # rewarded episodes only
+    assert summary["rows"][5]["target_return"] == summary["dataset_return_min_max_median"][1]
+    assert summary["rows"][-1]["target_return"] > summary["dataset_return_min_max_median"][1]
+    assert [row["graded"] for row in summary["rows"]] == [True] * 5 + [False] * 2
+    assert (out / "quickstart.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    table = format_table(summary)
+    assert "| 1.25×max |" in table and "rises with the target at every step" in table
+    assert "at the data's deciles (p10, p30, p50, p70, p90)" in table
+    assert json.loads((out / "quickstart.json").read_text())["rows"] == summary["rows"]
+    assert STAGES["maze2d-umaze"].threads == 2
     assert seen == [2] and summary["threads"] == 2
     assert json.loads((out / "run" / "config.json").read_text())["runtime"]["threads"] == 2
     assert json.loads((out / "quickstart.json").read_text())["threads"] == 2
-    assert ", 2 torch threads," in job.format_table(summary)
+    assert ", 2 torch threads," in table
 
 
 def test_quickstart_refuses_a_thread_count_below_one() -> None:
