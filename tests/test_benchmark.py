@@ -95,6 +95,23 @@ def test_a_cell_killed_mid_run_is_resumed(maze_data: Path, tmp_path: Path) -> No
     assert again == result
 
 
+def test_a_checkpoint_written_by_a_stop_is_resumed_from_not_scored(
+    maze_data: Path, tmp_path: Path
+) -> None:
+    """A cell stopped between two evaluated checkpoints (SIGTERM saves the step it
+    stopped at) and resumed is scored at the same steps as one that ran through: E1
+    v03's maze2d-umaze s1 would otherwise have had 9 checkpoints, and another
+    "mean of the last 3"."""
+    cell = Cell("maze2d-umaze", "doctor", 0, "tiny", episodes=2, num_candidates=2)
+    out = tmp_path / "bench"
+    run_dir = out / "runs" / cell.name
+    Trainer(preset("tiny", seed=0), run_dir, progress=False).train(until=4)  # tiny: every 3
+    assert (run_dir / "checkpoints" / "step_00000004").is_dir()
+    result = run_cell(cell, out)
+    assert result["resumed_from_step"] == 4
+    assert [c["step"] for c in result["checkpoints"]] == [3, 6]
+
+
 def test_a_sweep_on_other_data_than_its_finished_cells_is_refused(
     maze_data: Path, tmp_path: Path
 ) -> None:

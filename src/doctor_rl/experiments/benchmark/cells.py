@@ -72,6 +72,18 @@ def _checkpoint_folders(run_dir: Path) -> list[Path]:
     )
 
 
+def on_cadence(saved: list[Path], every: int, steps: int) -> list[Path]:
+    """The checkpoints a cell evaluates: every ``every`` steps and the last one. A
+    checkpoint that a stop wrote between them (SIGTERM, ``until``) is there to resume
+    from, not to be scored: a cell stopped and resumed is scored like one that was not."""
+    kept = []
+    for folder in saved:
+        step = int(folder.name.split("_")[1].split(".")[0])
+        if step % every == 0 or step == steps:
+            kept.append(folder)
+    return kept
+
+
 def _train_ours(cell: Cell, run_dir: Path, progress: bool) -> tuple[Any, int | None, list[Path]]:
     from doctor_rl.core.checkpoint import latest_checkpoint
     from doctor_rl.train import train_or_reuse
@@ -80,7 +92,8 @@ def _train_ours(cell: Cell, run_dir: Path, progress: bool) -> tuple[Any, int | N
     existing = latest_checkpoint(run_dir)
     resumed_from = int(existing.name.split("_")[1]) if existing is not None else None
     train_or_reuse(config, run_dir, progress=progress)
-    return config, resumed_from, _checkpoint_folders(run_dir)
+    saved = on_cadence(_checkpoint_folders(run_dir), config.runtime.checkpoint_every, config.steps)
+    return config, resumed_from, saved
 
 
 def _train_d3rlpy(cell: Cell, run_dir: Path) -> tuple[Any, None, list[Path]]:
@@ -108,7 +121,7 @@ def _train_d3rlpy(cell: Cell, run_dir: Path) -> tuple[Any, None, list[Path]]:
     if not final_checkpoint(config, run_dir).exists():  # (loading the data only when needed)
         dataset = load_dataset(config.dataset or config.task, task=config.task)
         train_d3rlpy(config, run_dir, dataset)
-    return config, None, checkpoints(run_dir)
+    return config, None, on_cadence(checkpoints(run_dir), config.checkpoint_every, config.steps)
 
 
 def _double_check(cell: Cell) -> DoubleCheckConfig | None:
