@@ -72,16 +72,17 @@ def _checkpoint_folders(run_dir: Path) -> list[Path]:
     )
 
 
+def _step_of(checkpoint: Path) -> int:
+    """The step a checkpoint was saved at: ``step_00002500`` (ours, a folder) or
+    ``step_00002500.<ext>`` (d3rlpy's, a file)."""
+    return int(checkpoint.stem.split("_")[1])
+
+
 def on_cadence(saved: list[Path], every: int, steps: int) -> list[Path]:
     """The checkpoints a cell evaluates: every ``every`` steps and the last one. A
     checkpoint that a stop wrote between them (SIGTERM, ``until``) is there to resume
     from, not to be scored: a cell stopped and resumed is scored like one that was not."""
-    kept = []
-    for folder in saved:
-        step = int(folder.name.split("_")[1].split(".")[0])
-        if step % every == 0 or step == steps:
-            kept.append(folder)
-    return kept
+    return [c for c in saved if _step_of(c) % every == 0 or _step_of(c) == steps]
 
 
 def _train_ours(cell: Cell, run_dir: Path, progress: bool) -> tuple[Any, int | None, list[Path]]:
@@ -90,7 +91,7 @@ def _train_ours(cell: Cell, run_dir: Path, progress: bool) -> tuple[Any, int | N
 
     config = cell_config(cell)
     existing = latest_checkpoint(run_dir)
-    resumed_from = int(existing.name.split("_")[1]) if existing is not None else None
+    resumed_from = _step_of(existing) if existing is not None else None
     train_or_reuse(config, run_dir, progress=progress)
     saved = on_cadence(_checkpoint_folders(run_dir), config.runtime.checkpoint_every, config.steps)
     return config, resumed_from, saved
@@ -226,7 +227,7 @@ def cell_state(cell: Cell, out: Path) -> str:
     evaluated = len(list((run_dir / "eval").glob("bench_*.json")))
     if not saved and not evaluated:
         return "to do"
-    last = int(saved[-1].stem.split("_")[1]) if saved else 0
+    last = _step_of(saved[-1]) if saved else 0
     return f"started: {len(saved)} checkpoints (last step {last}), {evaluated} evaluated"
 
 
@@ -306,7 +307,7 @@ def _train_and_evaluate(cell: Cell, out: Path, progress: bool) -> dict[str, Any]
             write_json(cache, payload)
         scores.append(
             {
-                "step": int(folder.stem.split("_")[1]),
+                "step": _step_of(folder),
                 "target_return": payload["target_return"],
                 "return_mean": payload["return_mean"],
                 "return_std": payload["return_std"],
